@@ -1,0 +1,11 @@
+//! l2d-agent: the learner and the task workflow. It owns the networks (actor, critic, their
+//! targets, the VAE), DDPG with prioritised replay and Ornstein-Uhlenbeck exploration, the
+//! task state machine of the paper's Figure 2 with exact undo, checkpoints, and the agent
+//! thread that runs it all, taking [`messages::Command`]s and sending [`messages::Event`]s.
+//!
+//! This crate knows nothing of terminals: the console and the headless runner drive it
+//! through messages only.
+
+pub mod conv;
+pub mod messages;
+pub mod summary;
