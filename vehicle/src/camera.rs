@@ -11,11 +11,13 @@ pub struct CameraConfig {
     pub width: usize,
     /// Frame height in pixels (the model's input height).
     pub height: usize,
-    /// Height of the camera above the ground, metres (simulator).
+    /// Height of the camera above the ground, metres (simulator; on the Twizy's 1.45 m roof).
     pub mount_height_m: f32,
-    /// Downward pitch of the optical axis, degrees (simulator).
+    /// Downward pitch of the optical axis, degrees (simulator). With the default field of view
+    /// the horizon sits about a quarter down a square frame and the lane fills the rest.
     pub pitch_deg: f32,
-    /// Horizontal field of view, degrees (simulator).
+    /// Horizontal field of view, degrees (simulator); the vertical one follows from the frame's
+    /// aspect ratio (square pixels).
     pub hfov_deg: f32,
     /// The V4L2 camera index for a real car (`--camera N`); `None` for the simulator.
     pub device: Option<u32>,
@@ -26,9 +28,9 @@ impl Default for CameraConfig {
         Self {
             width: 64,
             height: 64,
-            mount_height_m: 1.6,
-            pitch_deg: 12.0,
-            hfov_deg: 90.0,
+            mount_height_m: 1.5,
+            pitch_deg: 18.0,
+            hfov_deg: 80.0,
             device: None,
         }
     }

@@ -36,6 +36,45 @@ impl Image {
         let i = (y * self.width + x) * 3;
         [self.data[i], self.data[i + 1], self.data[i + 2]]
     }
+
+    /// The image enlarged `factor` times by repeating pixels (nearest neighbour), for
+    /// looking at small frames.
+    pub fn upscaled(&self, factor: usize) -> Image {
+        let f = factor.max(1);
+        let mut out = Image::new(self.width * f, self.height * f);
+        for y in 0..out.height {
+            for x in 0..out.width {
+                let src = ((y / f) * self.width + x / f) * 3;
+                let dst = (y * out.width + x) * 3;
+                out.data[dst..dst + 3].copy_from_slice(&self.data[src..src + 3]);
+            }
+        }
+        out
+    }
+
+    /// Write the image as an 8-bit RGB PNG file.
+    pub fn save_png(&self, path: impl AsRef<std::path::Path>) -> anyhow::Result<()> {
+        use anyhow::Context;
+        let path = path.as_ref();
+        anyhow::ensure!(
+            self.width > 0 && self.height > 0 && self.data.len() == self.width * self.height * 3,
+            "cannot write {}: the image is {}x{} with {} bytes",
+            path.display(),
+            self.width,
+            self.height,
+            self.data.len()
+        );
+        let file = std::fs::File::create(path)
+            .with_context(|| format!("cannot create {}", path.display()))?;
+        let mut enc =
+            png::Encoder::new(std::io::BufWriter::new(file), self.width as u32, self.height as u32);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut w = enc.write_header().with_context(|| format!("cannot write {}", path.display()))?;
+        w.write_image_data(&self.data).with_context(|| format!("cannot write {}", path.display()))?;
+        w.finish().with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(())
+    }
 }
 
 /// What the agent sees each policy step: the camera frame and the car's own measurements.
