@@ -323,11 +323,23 @@ pub struct Road {
     py: Vec<f32>,
     heading: Vec<f32>,
     curvature: Vec<f32>,
-    /// Unit direction and length of each segment `i → i+1`.
-    ux: Vec<f32>,
-    uy: Vec<f32>,
-    len: Vec<f32>,
+    /// The segments `i → i+1`, packed for the per-pixel queries.
+    segs: Vec<Seg>,
     grid: Grid,
+}
+
+/// One polyline segment, everything the projection reads in one place.
+#[derive(Clone, Copy, Debug)]
+struct Seg {
+    x: f32,
+    y: f32,
+    ux: f32,
+    uy: f32,
+    len: f32,
+    inv_len: f32,
+    heading: f32,
+    d_heading: f32,
+    kappa: f32,
 }
 
 #[derive(Clone, Debug)]
@@ -389,18 +401,25 @@ impl Road {
             th = th1;
             (px[i], py[i], heading[i]) = (x as f32, y as f32, th as f32);
         }
-        let mut ux = Vec::with_capacity(n - 1);
-        let mut uy = Vec::with_capacity(n - 1);
-        let mut len = Vec::with_capacity(n - 1);
-        for i in 0..n - 1 {
-            let (dx, dy) = (px[i + 1] - px[i], py[i + 1] - py[i]);
-            let l = (dx * dx + dy * dy).sqrt().max(1e-6);
-            ux.push(dx / l);
-            uy.push(dy / l);
-            len.push(l);
-        }
+        let segs: Vec<Seg> = (0..n - 1)
+            .map(|i| {
+                let (dx, dy) = (px[i + 1] - px[i], py[i + 1] - py[i]);
+                let len = (dx * dx + dy * dy).sqrt().max(1e-6);
+                Seg {
+                    x: px[i],
+                    y: py[i],
+                    ux: dx / len,
+                    uy: dy / len,
+                    len,
+                    inv_len: 1.0 / len,
+                    heading: heading[i],
+                    d_heading: heading[i + 1] - heading[i],
+                    kappa: 0.5 * (kappa[i] + kappa[i + 1]),
+                }
+            })
+            .collect();
         let band_m = style.extent_m() + 0.5;
-        let grid = Grid::build(&px, &py, &ux, &uy, &len, band_m);
+        let grid = Grid::build(&px, &py, &segs, band_m);
         Road {
             seed: 0,
             style,
@@ -410,9 +429,7 @@ impl Road {
             py,
             heading,
             curvature: kappa,
-            ux,
-            uy,
-            len,
+            segs,
             grid,
         }
     }
@@ -444,7 +461,7 @@ impl Road {
 
     /// Number of polyline segments.
     pub fn segments(&self) -> usize {
-        self.len.len()
+        self.segs.len()
     }
 
     /// The segment containing `s` (clamped to the polyline).
@@ -485,67 +502,82 @@ impl Road {
 
     #[inline(always)]
     fn seg_d2(&self, x: f32, y: f32, i: usize) -> f32 {
-        let (dx, dy) = (x - self.px[i], y - self.py[i]);
-        let t = (dx * self.ux[i] + dy * self.uy[i]).clamp(0.0, self.len[i]);
-        let (ex, ey) = (dx - t * self.ux[i], dy - t * self.uy[i]);
+        let g = &self.segs[i];
+        let (dx, dy) = (x - g.x, y - g.y);
+        let t = (dx * g.ux + dy * g.uy).clamp(0.0, g.len);
+        let (ex, ey) = (dx - t * g.ux, dy - t * g.uy);
         ex * ex + ey * ey
     }
 
     #[inline(always)]
     fn on_segment(&self, x: f32, y: f32, i: usize) -> Projection {
-        let (dx, dy) = (x - self.px[i], y - self.py[i]);
-        let along = dx * self.ux[i] + dy * self.uy[i];
-        let t = along.clamp(0.0, self.len[i]);
-        let cross = self.ux[i] * dy - self.uy[i] * dx; // positive: left of the segment
+        let g = &self.segs[i];
+        let (dx, dy) = (x - g.x, y - g.y);
+        let along = dx * g.ux + dy * g.uy;
+        let t = along.clamp(0.0, g.len);
+        let cross = g.ux * dy - g.uy * dx; // positive: left of the segment
         let lateral_m = if t == along {
             -cross
         } else {
-            let (ex, ey) = (dx - t * self.ux[i], dy - t * self.uy[i]);
+            let (ex, ey) = (dx - t * g.ux, dy - t * g.uy);
             let d = (ex * ex + ey * ey).sqrt();
             if cross > 0.0 { -d } else { d }
         };
         // Along a bent centre line the radial lines through the segment's ends are not
         // perpendicular to the chord: scale the offset from the chord's middle by the offset
         // curve's length factor (1 - n κ, n the left offset) to get the arc parameter.
-        let kappa = 0.5 * (self.curvature[i] + self.curvature[i + 1]);
-        let stretch = (1.0 + lateral_m * kappa).max(0.1);
-        let half = 0.5 * self.len[i];
-        let f = ((half + (along - half) / stretch) / self.len[i]).clamp(0.0, 1.0);
+        let stretch = (1.0 + lateral_m * g.kappa).max(0.1);
+        let half = 0.5 * g.len;
+        let f = ((half + (along - half) / stretch) * g.inv_len).clamp(0.0, 1.0);
         Projection {
             s: self.s0 + (i as f32 + f) * SPACING_M,
             lateral_m,
-            heading_rad: self.heading[i] + (self.heading[i + 1] - self.heading[i]) * f,
+            heading_rad: g.heading + g.d_heading * f,
             segment: i,
         }
     }
 
-    /// Walk from segment `i` to the locally nearest segment.
+    /// Walk from segment `i` towards the point's foot: forward while the point lies beyond
+    /// the segment's end, backward while it lies before its start. From a start near the
+    /// answer (the grid's seed, the previous tick's segment) this takes one or two steps.
+    #[inline(always)]
+    fn walk(&self, x: f32, y: f32, i: usize) -> usize {
+        let segs = &self.segs[..];
+        let last = segs.len() - 1;
+        let mut i = i.min(last);
+        let along = |g: &Seg| (x - g.x) * g.ux + (y - g.y) * g.uy;
+        let a = along(&segs[i]);
+        if a > segs[i].len {
+            while i < last && along(&segs[i]) > segs[i].len {
+                i += 1;
+            }
+        } else if a < 0.0 {
+            while i > 0 && along(&segs[i]) < 0.0 {
+                i -= 1;
+            }
+        }
+        i
+    }
+
+    /// From segment `i`, move to neighbours while they are nearer: the exact local nearest.
     #[inline(always)]
     fn climb(&self, x: f32, y: f32, mut i: usize) -> usize {
         let last = self.segments() - 1;
-        i = i.min(last);
         let mut best = self.seg_d2(x, y, i);
         let mut moved = false;
         while i < last {
             let d = self.seg_d2(x, y, i + 1);
-            if d < best {
-                best = d;
-                i += 1;
-                moved = true;
-            } else {
+            if d >= best {
                 break;
             }
+            (best, i, moved) = (d, i + 1, true);
         }
-        if !moved {
-            while i > 0 {
-                let d = self.seg_d2(x, y, i - 1);
-                if d < best {
-                    best = d;
-                    i -= 1;
-                } else {
-                    break;
-                }
+        while !moved && i > 0 {
+            let d = self.seg_d2(x, y, i - 1);
+            if d >= best {
+                break;
             }
+            (best, i) = (d, i - 1);
         }
         i
     }
@@ -554,26 +586,33 @@ impl Road {
     /// locally nearest point of the centre line, found by walking from the hint. Exact when
     /// the point moved little since the hint (the car between ticks).
     pub fn project_near(&self, p: [f32; 2], hint: usize) -> Projection {
-        let i = self.climb(p[0], p[1], hint);
+        let i = self.walk(p[0], p[1], hint);
+        let i = self.climb(p[0], p[1], i);
         self.on_segment(p[0], p[1], i)
     }
 
     /// Project a point within the road's rendered extent ([`RoadStyle::extent_m`] plus a
-    /// margin) through the lookup grid; `None` farther away. Used per pixel by the renderer.
+    /// margin) through the lookup grid; `None` farther away. Used per pixel by the renderer:
+    /// where two segments' perpendicular strips overlap (inside bends) it may answer with
+    /// either, a few centimetres off the exact [`Road::project`] at large offsets.
     #[inline(always)]
     pub fn project_fast(&self, p: [f32; 2]) -> Option<Projection> {
         let seed = self.grid.lookup(p[0], p[1])?;
-        let i = self.climb(p[0], p[1], seed as usize);
+        let i = self.walk(p[0], p[1], seed as usize);
         Some(self.on_segment(p[0], p[1], i))
     }
 
-    /// Project any world point: the nearest point of the lane centre polyline (through the
-    /// grid near the road, by a full search elsewhere).
+    /// Project any world point exactly: the nearest point of the lane centre polyline
+    /// (through the grid near the road, by a full search elsewhere).
     pub fn project(&self, p: [f32; 2]) -> Projection {
-        if let Some(pr) = self.project_fast(p) {
-            return pr;
+        match self.grid.lookup(p[0], p[1]) {
+            Some(seed) => {
+                let i = self.walk(p[0], p[1], seed as usize);
+                let i = self.climb(p[0], p[1], i);
+                self.on_segment(p[0], p[1], i)
+            }
+            None => self.project_brute_force(p),
         }
-        self.project_brute_force(p)
     }
 
     /// The nearest point of the polyline by checking every segment (for tests, far points).
@@ -588,6 +627,13 @@ impl Road {
         self.on_segment(p[0], p[1], best.1)
     }
 
+    /// Unit direction `[x, y]` of polyline segment `i` (see [`Projection::segment`]).
+    #[inline(always)]
+    pub fn segment_dir(&self, i: usize) -> [f32; 2] {
+        let g = &self.segs[i];
+        [g.ux, g.uy]
+    }
+
     /// Distance from the lane centre within which [`Road::project_fast`] answers, metres.
     pub fn band_m(&self) -> f32 {
         self.grid.band_m
@@ -595,7 +641,7 @@ impl Road {
 }
 
 impl Grid {
-    fn build(px: &[f32], py: &[f32], ux: &[f32], uy: &[f32], len: &[f32], band_m: f32) -> Grid {
+    fn build(px: &[f32], py: &[f32], segs: &[Seg], band_m: f32) -> Grid {
         let reach = band_m + CELL_M * std::f32::consts::FRAC_1_SQRT_2;
         let margin = reach + 2.0 * CELL_M;
         let min_x = px.iter().cloned().fold(f32::INFINITY, f32::min) - margin;
@@ -607,7 +653,7 @@ impl Grid {
         let mut best = vec![f32::INFINITY; nx * ny];
         let mut cells = vec![u32::MAX; nx * ny];
         let r2 = reach * reach;
-        for i in 0..len.len() {
+        for (i, g) in segs.iter().enumerate() {
             let (ax, ay) = (px[i], py[i]);
             let (bx, by) = (px[i + 1], py[i + 1]);
             let cx0 = (((ax.min(bx) - reach - min_x) / CELL_M).floor().max(0.0)) as usize;
@@ -619,8 +665,8 @@ impl Grid {
                 for cx in cx0..=cx1 {
                     let x = min_x + (cx as f32 + 0.5) * CELL_M;
                     let (dx, dy) = (x - ax, y - ay);
-                    let t = (dx * ux[i] + dy * uy[i]).clamp(0.0, len[i]);
-                    let (ex, ey) = (dx - t * ux[i], dy - t * uy[i]);
+                    let t = (dx * g.ux + dy * g.uy).clamp(0.0, g.len);
+                    let (ex, ey) = (dx - t * g.ux, dy - t * g.uy);
                     let d2 = ex * ex + ey * ey;
                     let k = cy * nx + cx;
                     if d2 <= r2 && d2 < best[k] {
@@ -784,9 +830,13 @@ mod tests {
                 let s = rng.random_range(a..b);
                 let lat = rng.random_range(-r.band_m()..r.band_m()) * 0.95;
                 let p = r.point_at(s, lat);
-                let fast = r.project_fast(p).expect("within the band");
+                assert!(r.project_fast(p).is_some(), "within the band");
+                let fast = r.project(p);
                 let slow = r.project_brute_force(p);
                 assert!((fast.lateral_m.abs() - slow.lateral_m.abs()).abs() < 1e-3);
+                let render = r.project_fast(p).unwrap();
+                assert!((render.lateral_m - slow.lateral_m).abs() < 0.05, "{render:?} vs {slow:?}");
+                assert!((render.s - slow.s).abs() < 0.02 + 0.03 * lat.abs(), "{lat} {render:?} vs {slow:?}");
                 // Polyline joins: the two segments at a vertex agree to ~ spacing × offset × κ.
                 let tol = 0.01 + 0.01 * lat.abs();
                 assert!((fast.s - slow.s).abs() < tol, "seed {seed}: {fast:?} vs {slow:?}");

@@ -17,6 +17,7 @@ use crate::{DisengageReason, GroundTruth, Image};
 pub struct World {
     scene: Scene,
     camera: Camera,
+    haze: Vec<f32>,
     car: Car,
     weather: Weather,
     proj: Projection,
@@ -39,9 +40,12 @@ impl World {
         let car = Car::new(&sim.dynamics, pose.x, pose.y, pose.heading_rad);
         let proj = road.project_near([pose.x, pose.y], road.segment_at(start));
         let atm = Atmosphere::new(weather, road.seed());
+        let scene = Scene::new(road, atm);
+        let camera = Camera::new(cam);
         World {
-            scene: Scene::new(road, atm),
-            camera: Camera::new(cam),
+            haze: scene.haze(&camera),
+            scene,
+            camera,
             car,
             weather,
             proj,
@@ -65,7 +69,7 @@ impl World {
     /// Draw the camera frame of the current pose (`img` is resized to the camera's size).
     pub fn render(&self, img: &mut Image) {
         let st = &self.car.state;
-        self.scene.render(&self.camera, st.x, st.y, st.yaw, img);
+        self.scene.render(&self.camera, &self.haze, st.x, st.y, st.yaw, img);
     }
 
     /// What each pixel of the current frame shows (tests, tools).
