@@ -65,7 +65,9 @@ pub struct BenchArgs {
 
 /// Parse `WxH` (both at least 1, at most 8192).
 pub fn parse_size(s: &str) -> anyhow::Result<(usize, usize)> {
-    let bad = || anyhow::anyhow!("invalid --size '{s}': expected WxH with W, H from 1 to 8192, e.g. 64x64");
+    let bad = || {
+        anyhow::anyhow!("invalid --size '{s}': expected WxH with W, H from 1 to 8192, e.g. 64x64")
+    };
     let (w, h) = s.trim().split_once(['x', 'X']).ok_or_else(bad)?;
     let w: usize = w.trim().parse().map_err(|_| bad())?;
     let h: usize = h.trim().parse().map_err(|_| bad())?;
@@ -92,17 +94,32 @@ fn render(args: &RenderArgs) -> anyhow::Result<()> {
         (cam.width, cam.height) = parse_size(size)?;
     }
     if !args.progress.is_finite() || args.progress < 0.0 {
-        bail!("invalid --progress {}: expected metres from 0", args.progress);
+        bail!(
+            "invalid --progress {}: expected metres from 0",
+            args.progress
+        );
     }
     if args.scale == 0 || args.scale > 64 {
         bail!("invalid --scale {}: expected 1 to 64", args.scale);
     }
-    let sim = SimConfig { weather, ..SimConfig::default() };
+    let sim = SimConfig {
+        weather,
+        ..SimConfig::default()
+    };
     let mut routes = Routes::new(&sim, args.seed);
-    let world = routes.world(EpisodeKind::Test { start_m: args.progress }, &cam);
+    let world = routes.world(
+        EpisodeKind::Test {
+            start_m: args.progress,
+        },
+        &cam,
+    );
     let mut img = Image::new(cam.width, cam.height);
     world.render(&mut img);
-    let img = if args.scale > 1 { img.upscaled(args.scale) } else { img };
+    let img = if args.scale > 1 {
+        img.upscaled(args.scale)
+    } else {
+        img
+    };
     img.save_png(&args.out)?;
     eprintln!(
         "l2d: wrote {} ({}x{}, seed {}, {}, {:.1} m along the route)",
@@ -124,7 +141,10 @@ pub fn run_bench(args: &BenchArgs) -> anyhow::Result<()> {
         bail!("unknown benchmark '{only}' (valid: sim)");
     }
     if !(args.seconds.is_finite() && args.seconds > 0.0) {
-        bail!("invalid --seconds {}: expected a positive number", args.seconds);
+        bail!(
+            "invalid --seconds {}: expected a positive number",
+            args.seconds
+        );
     }
     let r = l2d_vehicle::sim::bench::steps_per_second(
         &SimConfig::default(),
@@ -136,7 +156,10 @@ pub fn run_bench(args: &BenchArgs) -> anyhow::Result<()> {
     .context("the simulator benchmark failed")?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     if args.json {
-        println!("{}", serde_json::json!({ "sim_steps_per_s": r.steps_per_s.round(), "cores": cores }));
+        println!(
+            "{}",
+            serde_json::json!({ "sim_steps_per_s": r.steps_per_s.round(), "cores": cores })
+        );
     } else {
         println!(
             "sim: {:.0} policy steps/s on one thread (64x64 frames, {} steps, {} episodes, {:.1} s; {} cores)",

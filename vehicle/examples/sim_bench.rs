@@ -9,7 +9,10 @@ use l2d_vehicle::sim::SimConfig;
 use l2d_vehicle::sim::bench::steps_per_second;
 
 fn main() -> anyhow::Result<()> {
-    let secs: f64 = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(3.0);
+    let secs: f64 = std::env::args()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3.0);
     let r = steps_per_second(
         &SimConfig::default(),
         &CameraConfig::default(),
@@ -17,6 +20,9 @@ fn main() -> anyhow::Result<()> {
         0,
         Duration::from_secs_f64(secs),
     )?;
-    eprintln!("{:.0} policy steps/s ({} steps, {} episodes, {:.2} s)", r.steps_per_s, r.steps, r.episodes, r.seconds);
+    eprintln!(
+        "{:.0} policy steps/s ({} steps, {} episodes, {:.2} s)",
+        r.steps_per_s, r.steps, r.episodes, r.seconds
+    );
     Ok(())
 }

@@ -83,7 +83,9 @@ impl ControlConfig {
 
 /// The policy sent a NaN or infinite number: the car must be stopped.
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
-#[error("invalid action (steering {steering}, set-point {speed_setpoint_kmh} km/h): not a finite number")]
+#[error(
+    "invalid action (steering {steering}, set-point {speed_setpoint_kmh} km/h): not a finite number"
+)]
 pub struct InvalidAction {
     /// The steering component as sent.
     pub steering: f32,
@@ -113,7 +115,11 @@ impl ActionLimiter {
     /// Start an episode: the steering change limit counts from `steering` (the measured
     /// steering, normalised).
     pub fn reset(&mut self, steering: f32) {
-        self.last_steering = if steering.is_finite() { steering.clamp(-1.0, 1.0) } else { 0.0 };
+        self.last_steering = if steering.is_finite() {
+            steering.clamp(-1.0, 1.0)
+        } else {
+            0.0
+        };
     }
 
     /// The action to apply: steering clamped to [-1, 1] (and to the per-step change limit),
@@ -214,7 +220,10 @@ impl SpeedController {
         } else if -u <= self.brake_deadband {
             (0.0, 0.0)
         } else {
-            (0.0, ((-u - self.brake_deadband) * self.brake_gain).clamp(0.0, 1.0))
+            (
+                0.0,
+                ((-u - self.brake_deadband) * self.brake_gain).clamp(0.0, 1.0),
+            )
         }
     }
 }
@@ -224,7 +233,10 @@ mod tests {
     use super::*;
 
     fn act(steering: f32, speed_setpoint_kmh: f32) -> Action {
-        Action { steering, speed_setpoint_kmh }
+        Action {
+            steering,
+            speed_setpoint_kmh,
+        }
     }
 
     #[test]
@@ -247,7 +259,10 @@ mod tests {
 
     #[test]
     fn limiter_limits_steering_change_per_step_when_configured() {
-        let cfg = ControlConfig { max_steering_change_per_step: Some(0.3), ..Default::default() };
+        let cfg = ControlConfig {
+            max_steering_change_per_step: Some(0.3),
+            ..Default::default()
+        };
         let mut l = ActionLimiter::new(&cfg);
         l.reset(0.0);
         assert_eq!(l.limit(act(1.0, 5.0)).unwrap().steering, 0.3);
@@ -284,9 +299,17 @@ mod tests {
         let v = drive(10.0, 20.0, 0.0);
         let max = v.iter().cloned().fold(0.0, f32::max);
         assert!(max <= 10.5, "overshoot to {max}");
-        assert!((v.last().unwrap() - 10.0).abs() < 0.1, "settled at {}", v.last().unwrap());
+        assert!(
+            (v.last().unwrap() - 10.0).abs() < 0.1,
+            "settled at {}",
+            v.last().unwrap()
+        );
         let v = drive(4.0, 20.0, 9.0);
-        assert!((v.last().unwrap() - 4.0).abs() < 0.1, "slowed to {}", v.last().unwrap());
+        assert!(
+            (v.last().unwrap() - 4.0).abs() < 0.1,
+            "slowed to {}",
+            v.last().unwrap()
+        );
     }
 
     #[test]

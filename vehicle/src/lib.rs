@@ -28,7 +28,11 @@ pub struct Image {
 impl Image {
     /// A black image of the given size.
     pub fn new(width: usize, height: usize) -> Self {
-        Self { width, height, data: vec![0; width * height * 3] }
+        Self {
+            width,
+            height,
+            data: vec![0; width * height * 3],
+        }
     }
 
     /// The `[r, g, b]` of pixel `(x, y)`.
@@ -66,13 +70,20 @@ impl Image {
         );
         let file = std::fs::File::create(path)
             .with_context(|| format!("cannot create {}", path.display()))?;
-        let mut enc =
-            png::Encoder::new(std::io::BufWriter::new(file), self.width as u32, self.height as u32);
+        let mut enc = png::Encoder::new(
+            std::io::BufWriter::new(file),
+            self.width as u32,
+            self.height as u32,
+        );
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
-        let mut w = enc.write_header().with_context(|| format!("cannot write {}", path.display()))?;
-        w.write_image_data(&self.data).with_context(|| format!("cannot write {}", path.display()))?;
-        w.finish().with_context(|| format!("cannot write {}", path.display()))?;
+        let mut w = enc
+            .write_header()
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        w.write_image_data(&self.data)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        w.finish()
+            .with_context(|| format!("cannot write {}", path.display()))?;
         Ok(())
     }
 }
@@ -181,7 +192,10 @@ impl EpisodeEnd {
     /// Whether this end counts as a disengagement in the paper's Table I: the driver had to
     /// take over (a takeover, a speed-limit infraction, a watchdog or invalid-action stop).
     pub fn is_disengagement(&self) -> bool {
-        !matches!(self, EpisodeEnd::RouteComplete | EpisodeEnd::TimeLimit | EpisodeEnd::Stopped)
+        !matches!(
+            self,
+            EpisodeEnd::RouteComplete | EpisodeEnd::TimeLimit | EpisodeEnd::Stopped
+        )
     }
 }
 

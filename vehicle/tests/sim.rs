@@ -13,18 +13,30 @@ use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
 
 fn car(seed: u64) -> SimVehicle {
-    SimVehicle::new(&SimConfig::default(), &CameraConfig::default(), &ControlConfig::default(), seed)
+    SimVehicle::new(
+        &SimConfig::default(),
+        &CameraConfig::default(),
+        &ControlConfig::default(),
+        seed,
+    )
 }
 
 fn act(steering: f32, speed_setpoint_kmh: f32) -> Action {
-    Action { steering, speed_setpoint_kmh }
+    Action {
+        steering,
+        speed_setpoint_kmh,
+    }
 }
 
 #[test]
 fn same_seed_same_bytes_and_different_seeds_differ() {
     let drive = |seed: u64| {
         let mut v = car(seed);
-        let mut frames = vec![v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap().image];
+        let mut frames = vec![
+            v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+                .unwrap()
+                .image,
+        ];
         for k in 0..40 {
             let s = v.step(act(0.3 * ((k as f32) * 0.2).sin(), 8.0)).unwrap();
             frames.push(s.obs.image);
@@ -46,8 +58,14 @@ fn same_seed_same_bytes_and_different_seeds_differ() {
 fn different_weather_gives_different_frames() {
     let mut frames = Vec::new();
     for w in Weather::ALL {
-        let sim = SimConfig { weather: Some(w), ..Default::default() };
-        let world = Routes::new(&sim, 5).world(EpisodeKind::Test { start_m: 10.0 }, &CameraConfig::default());
+        let sim = SimConfig {
+            weather: Some(w),
+            ..Default::default()
+        };
+        let world = Routes::new(&sim, 5).world(
+            EpisodeKind::Test { start_m: 10.0 },
+            &CameraConfig::default(),
+        );
         assert_eq!(world.weather(), w);
         let mut img = l2d_vehicle::Image::default();
         world.render(&mut img);
@@ -62,24 +80,39 @@ fn different_weather_gives_different_frames() {
                 .map(|(a, b)| (*a as i32 - *b as i32).unsigned_abs() as u64)
                 .sum();
             let mean = diff as f64 / frames[i].data.len() as f64;
-            assert!(mean > 4.0, "{:?} and {:?} look alike (mean diff {mean})", Weather::ALL[i], Weather::ALL[j]);
+            assert!(
+                mean > 4.0,
+                "{:?} and {:?} look alike (mean diff {mean})",
+                Weather::ALL[i],
+                Weather::ALL[j]
+            );
         }
     }
 }
 
 /// Mean colour of the pixels of a kind within `max_dist` metres.
-fn mean_colour(img: &l2d_vehicle::Image, surf: &[Surface], pick: impl Fn(&Surface) -> bool) -> Option<[f32; 3]> {
+fn mean_colour(
+    img: &l2d_vehicle::Image,
+    surf: &[Surface],
+    pick: impl Fn(&Surface) -> bool,
+) -> Option<[f32; 3]> {
     let mut sum = [0.0_f64; 3];
     let mut n = 0;
     for (k, s) in surf.iter().enumerate() {
         if pick(s) {
-            for c in 0..3 {
-                sum[c] += img.data[3 * k + c] as f64;
+            for (acc, v) in sum.iter_mut().zip(&img.data[3 * k..3 * k + 3]) {
+                *acc += *v as f64;
             }
             n += 1;
         }
     }
-    (n >= 8).then(|| [(sum[0] / n as f64) as f32, (sum[1] / n as f64) as f32, (sum[2] / n as f64) as f32])
+    (n >= 8).then(|| {
+        [
+            (sum[0] / n as f64) as f32,
+            (sum[1] / n as f64) as f32,
+            (sum[2] / n as f64) as f32,
+        ]
+    })
 }
 
 #[test]
@@ -87,23 +120,42 @@ fn the_lane_stands_out_in_every_weather() {
     let cam = CameraConfig::default();
     for w in Weather::ALL {
         for seed in 0..8 {
-            let sim = SimConfig { weather: Some(w), ..Default::default() };
+            let sim = SimConfig {
+                weather: Some(w),
+                ..Default::default()
+            };
             let world = Routes::new(&sim, seed).world(EpisodeKind::Test { start_m: 3.0 }, &cam);
             let mut img = l2d_vehicle::Image::default();
             world.render(&mut img);
             let surf = world.surfaces();
             let near = 12.0;
-            let lane = mean_colour(&img, &surf, |s| matches!(s, Surface::Lane { dist_m } if *dist_m < near))
-                .expect("the lane is in view");
+            let lane = mean_colour(
+                &img,
+                &surf,
+                |s| matches!(s, Surface::Lane { dist_m } if *dist_m < near),
+            )
+            .expect("the lane is in view");
             // Its boundary: the lines, or the roadside where there are none.
             let edge = mean_colour(&img, &surf, |s| {
                 matches!(s, Surface::Marking { dist_m } | Surface::Roadside { dist_m } if *dist_m < near)
             })
             .expect("the lane's boundary is in view");
-            let d = ((lane[0] - edge[0]).powi(2) + (lane[1] - edge[1]).powi(2) + (lane[2] - edge[2]).powi(2)).sqrt();
-            assert!(d > 20.0, "{w} seed {seed}: lane {lane:?} vs boundary {edge:?} (distance {d})");
-            let lane_px = surf.iter().filter(|s| matches!(s, Surface::Lane { .. })).count();
-            assert!(lane_px > 64 * 64 / 5, "{w} seed {seed}: the lane fills only {lane_px} pixels");
+            let d = ((lane[0] - edge[0]).powi(2)
+                + (lane[1] - edge[1]).powi(2)
+                + (lane[2] - edge[2]).powi(2))
+            .sqrt();
+            assert!(
+                d > 20.0,
+                "{w} seed {seed}: lane {lane:?} vs boundary {edge:?} (distance {d})"
+            );
+            let lane_px = surf
+                .iter()
+                .filter(|s| matches!(s, Surface::Lane { .. }))
+                .count();
+            assert!(
+                lane_px > 64 * 64 / 5,
+                "{w} seed {seed}: the lane fills only {lane_px} pixels"
+            );
         }
     }
 }
@@ -111,10 +163,14 @@ fn the_lane_stands_out_in_every_weather() {
 #[test]
 fn test_episodes_start_at_the_lane_centre_where_asked() {
     let mut v = car(3);
-    v.wait_for_reset(EpisodeKind::Test { start_m: 120.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 120.0 })
+        .unwrap();
     let t = v.world().unwrap().truth();
     assert!((t.progress_m - 120.0).abs() < 0.01, "{t:?}");
-    assert!(t.lateral_offset_m.abs() < 1e-3 && t.heading_error_rad.abs() < 1e-3, "{t:?}");
+    assert!(
+        t.lateral_offset_m.abs() < 1e-3 && t.heading_error_rad.abs() < 1e-3,
+        "{t:?}"
+    );
     let s = v.step(act(0.0, 5.0)).unwrap();
     assert!(s.reward_m >= 0.0 && s.reward_m < 0.2, "{}", s.reward_m);
     let t = s.truth.unwrap();
@@ -124,7 +180,8 @@ fn test_episodes_start_at_the_lane_centre_where_asked() {
 #[test]
 fn leaving_the_lane_is_a_disengagement() {
     let mut v = car(4);
-    v.wait_for_reset(EpisodeKind::Test { start_m: 10.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 10.0 })
+        .unwrap();
     let w = v.world_mut().unwrap();
     assert_eq!(w.safety_driver(), None);
     // Lane half-width minus half the car, plus the margin: just inside, then just outside.
@@ -137,42 +194,63 @@ fn leaving_the_lane_is_a_disengagement() {
     w.place(10.0, limit + 0.05, 0.0);
     w.set_speed_mps(2.0);
     let s = v.step(act(0.0, 8.0)).unwrap();
-    assert_eq!(s.end, Some(EpisodeEnd::Disengaged(DisengageReason::LeftLane)));
+    assert_eq!(
+        s.end,
+        Some(EpisodeEnd::Disengaged(DisengageReason::LeftLane))
+    );
     assert!(s.end.unwrap().is_disengagement());
-    assert_eq!(v.world().unwrap().speed_kmh(), 0.0, "the safety driver stops the car");
+    assert_eq!(
+        v.world().unwrap().speed_kmh(),
+        0.0,
+        "the safety driver stops the car"
+    );
     assert!(v.step(act(0.0, 8.0)).is_err(), "no steps after the end");
 }
 
 #[test]
 fn pointing_off_the_road_is_a_disengagement() {
     let mut v = car(4);
-    v.wait_for_reset(EpisodeKind::Test { start_m: 10.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 10.0 })
+        .unwrap();
     let w = v.world_mut().unwrap();
     w.place(10.0, 0.0, 30f32.to_radians());
-    assert_eq!(w.safety_driver(), None, "30° in the lane centre is still in the lane");
+    assert_eq!(
+        w.safety_driver(),
+        None,
+        "30° in the lane centre is still in the lane"
+    );
     w.place(10.0, 0.0, -40f32.to_radians());
     // At 40° the car's corners may also cross the lane edge; either way the driver takes over.
     let r = w.safety_driver();
     assert!(r.is_some());
     // A wider lane margin isolates the heading check.
-    let sim = SimConfig { lane_exit_margin_m: 5.0, ..Default::default() };
+    let sim = SimConfig {
+        lane_exit_margin_m: 5.0,
+        ..Default::default()
+    };
     let mut v = SimVehicle::new(&sim, &CameraConfig::default(), &ControlConfig::default(), 4);
-    v.wait_for_reset(EpisodeKind::Test { start_m: 10.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 10.0 })
+        .unwrap();
     v.world_mut().unwrap().place(10.0, 0.0, 40f32.to_radians());
     let s = v.step(act(0.0, 5.0)).unwrap();
-    assert_eq!(s.end, Some(EpisodeEnd::Disengaged(DisengageReason::HeadingOff)));
+    assert_eq!(
+        s.end,
+        Some(EpisodeEnd::Disengaged(DisengageReason::HeadingOff))
+    );
 }
 
 #[test]
 fn actions_are_clamped_and_nan_stops_the_car() {
     let mut v = car(6);
-    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
     let s = v.step(act(5.0, 99.0)).unwrap();
     assert_eq!(s.applied, act(1.0, 10.0));
     let s = v.step(act(-5.0, -3.0)).unwrap();
     assert_eq!(s.applied, act(-1.0, 0.0));
     let mut v = car(6);
-    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
     for _ in 0..20 {
         v.step(act(0.0, 8.0)).unwrap();
     }
@@ -183,7 +261,8 @@ fn actions_are_clamped_and_nan_stops_the_car() {
     assert_eq!(s.reward_m, 0.0);
     assert_eq!(s.applied.speed_setpoint_kmh, 0.0);
     assert!(v.step(act(0.0, 8.0)).is_err());
-    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
     let s = v.step(act(0.0, f32::INFINITY)).unwrap();
     assert_eq!(s.end, Some(EpisodeEnd::InvalidAction));
 }
@@ -191,7 +270,8 @@ fn actions_are_clamped_and_nan_stops_the_car() {
 #[test]
 fn speed_controller_in_the_loop_holds_the_limit() {
     let mut v = car(8);
-    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
     let mut truth = GroundTruth::default();
     let mut max = 0.0_f32;
     let mut speeds = Vec::new();
@@ -204,11 +284,18 @@ fn speed_controller_in_the_loop_holds_the_limit() {
     }
     assert!(max <= 10.5, "speed reached {max} km/h");
     let settled = &speeds[40..];
-    assert!(settled.iter().all(|v| (v - 10.0).abs() < 0.3), "not settled at 10 km/h: {settled:?}");
+    assert!(
+        settled.iter().all(|v| (v - 10.0).abs() < 0.3),
+        "not settled at 10 km/h: {settled:?}"
+    );
     // A set-point above the limit (allowed by a looser config) ends the episode.
-    let ctl = ControlConfig { max_setpoint_kmh: 20.0, ..Default::default() };
+    let ctl = ControlConfig {
+        max_setpoint_kmh: 20.0,
+        ..Default::default()
+    };
     let mut v = SimVehicle::new(&SimConfig::default(), &CameraConfig::default(), &ctl, 8);
-    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
     let mut truth = GroundTruth::default();
     let end = (0..100)
         .find_map(|_| {
@@ -222,9 +309,13 @@ fn speed_controller_in_the_loop_holds_the_limit() {
 
 #[test]
 fn time_limit_and_route_end_end_episodes() {
-    let sim = SimConfig { time_limit_s: 3.0, ..Default::default() };
+    let sim = SimConfig {
+        time_limit_s: 3.0,
+        ..Default::default()
+    };
     let mut v = SimVehicle::new(&sim, &CameraConfig::default(), &ControlConfig::default(), 2);
-    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
     let mut n = 0;
     let end = loop {
         n += 1;
@@ -237,7 +328,8 @@ fn time_limit_and_route_end_end_episodes() {
     assert!(!end.is_disengagement());
     // Near the end of the route, with a lane keeper.
     let mut v = car(2);
-    v.wait_for_reset(EpisodeKind::Test { start_m: 245.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 245.0 })
+        .unwrap();
     let mut truth = v.world().unwrap().truth();
     let end = (0..200)
         .find_map(|_| {
@@ -253,7 +345,11 @@ fn time_limit_and_route_end_end_episodes() {
 #[test]
 fn training_roads_depend_only_on_the_episode_index() {
     let run = |v: &mut SimVehicle, episode: u64| {
-        let mut frames = vec![v.wait_for_reset(EpisodeKind::Train { episode }).unwrap().image];
+        let mut frames = vec![
+            v.wait_for_reset(EpisodeKind::Train { episode })
+                .unwrap()
+                .image,
+        ];
         for k in 0..15 {
             frames.push(v.step(act(0.1 * (k as f32).cos(), 7.0)).unwrap().obs.image);
         }
@@ -268,8 +364,16 @@ fn training_roads_depend_only_on_the_episode_index() {
     assert_eq!(run(&mut v, 3), (a3.clone(), seed3));
     assert_eq!(run(&mut car(21), 3).0, a3);
     // A configured training seed overrides the run seed.
-    let sim = SimConfig { train_road_seed: Some(77), ..Default::default() };
-    let mut w = SimVehicle::new(&sim, &CameraConfig::default(), &ControlConfig::default(), 21);
+    let sim = SimConfig {
+        train_road_seed: Some(77),
+        ..Default::default()
+    };
+    let mut w = SimVehicle::new(
+        &sim,
+        &CameraConfig::default(),
+        &ControlConfig::default(),
+        21,
+    );
     assert_ne!(run(&mut w, 3).1, seed3);
 }
 
@@ -277,12 +381,19 @@ fn training_roads_depend_only_on_the_episode_index() {
 /// episode continues from where the car stopped. Returns metres per disengagement and the
 /// distance of the first episode.
 fn test_drive(seed: u64, mut policy: impl FnMut(&GroundTruth) -> Action) -> (f32, f32, usize) {
-    let mut v = car(seed);
+    // The policies here never look at the frame: a tiny one keeps the test fast.
+    let cam = CameraConfig {
+        width: 8,
+        height: 8,
+        ..Default::default()
+    };
+    let mut v = SimVehicle::new(&SimConfig::default(), &cam, &ControlConfig::default(), seed);
     let mut start = 0.0_f32;
     let mut disengagements = 0;
     let mut first = None;
     for _ in 0..200 {
-        v.wait_for_reset(EpisodeKind::Test { start_m: start }).unwrap();
+        v.wait_for_reset(EpisodeKind::Test { start_m: start })
+            .unwrap();
         let mut truth = v.world().unwrap().truth();
         let end = loop {
             let s = v.step(policy(&truth)).unwrap();
@@ -300,7 +411,11 @@ fn test_drive(seed: u64, mut policy: impl FnMut(&GroundTruth) -> Action) -> (f32
         // Continue a little further on (the safety driver re-centres the car there).
         start = truth.progress_m + 0.5;
     }
-    (250.0 / disengagements.max(1) as f32, first.unwrap(), disengagements)
+    (
+        250.0 / disengagements.max(1) as f32,
+        first.unwrap(),
+        disengagements,
+    )
 }
 
 #[test]
@@ -327,10 +442,24 @@ fn zero_and_random_policies_fail_early_and_a_lane_keeper_gets_through() {
             random_fail += 1;
         }
         let (_, first, dis) = test_drive(seed, |t| lane_follower(t, 10.0));
-        assert_eq!(dis, 0, "seed {seed}: the lane keeper was taken over at {first} m");
+        assert_eq!(
+            dis, 0,
+            "seed {seed}: the lane keeper was taken over at {first} m"
+        );
     }
     eprintln!("zero policy: {zero_mpd:.1} m per disengagement; random: {random_mpd:.1} m");
-    assert!(zero_fail >= 8, "the zero policy drove the whole route on {} of 10 seeds", 10 - zero_fail);
-    assert!(random_fail >= 8, "the random policy drove the whole route on {} of 10 seeds", 10 - random_fail);
-    assert!(zero_mpd < 80.0 && random_mpd < 40.0, "zero {zero_mpd}, random {random_mpd}");
+    assert!(
+        zero_fail >= 8,
+        "the zero policy drove the whole route on {} of 10 seeds",
+        10 - zero_fail
+    );
+    assert!(
+        random_fail >= 8,
+        "the random policy drove the whole route on {} of 10 seeds",
+        10 - random_fail
+    );
+    assert!(
+        zero_mpd < 80.0 && random_mpd < 40.0,
+        "zero {zero_mpd}, random {random_mpd}"
+    );
 }

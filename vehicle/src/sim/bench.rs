@@ -15,7 +15,10 @@ use crate::{Action, EpisodeKind, GroundTruth, Vehicle};
 /// gets the truth.
 pub fn lane_follower(truth: &GroundTruth, speed_setpoint_kmh: f32) -> Action {
     let steering = -(1.0 * truth.lateral_offset_m + 2.5 * truth.heading_error_rad);
-    Action { steering: steering.clamp(-1.0, 1.0), speed_setpoint_kmh }
+    Action {
+        steering: steering.clamp(-1.0, 1.0),
+        speed_setpoint_kmh,
+    }
 }
 
 /// The result of [`steps_per_second`].
@@ -65,5 +68,10 @@ pub fn steps_per_second(
     }
     let seconds = start.elapsed().as_secs_f64();
     tracing::debug!(checksum, "sim bench done");
-    Ok(BenchResult { steps, episodes, seconds, steps_per_s: steps as f64 / seconds })
+    Ok(BenchResult {
+        steps,
+        episodes,
+        seconds,
+        steps_per_s: steps as f64 / seconds,
+    })
 }

@@ -20,9 +20,14 @@ pub struct Actuators {
 impl Actuators {
     /// Clamp into range; a non-finite number becomes "hold the wheel, full brake".
     pub fn sanitised(self, current_steering: f32) -> Actuators {
-        let ok = self.steering_target.is_finite() && self.throttle.is_finite() && self.brake.is_finite();
+        let ok =
+            self.steering_target.is_finite() && self.throttle.is_finite() && self.brake.is_finite();
         if !ok {
-            return Actuators { steering_target: current_steering, throttle: 0.0, brake: 1.0 };
+            return Actuators {
+                steering_target: current_steering,
+                throttle: 0.0,
+                brake: 1.0,
+            };
         }
         Actuators {
             steering_target: self.steering_target.clamp(-1.0, 1.0),
@@ -125,7 +130,12 @@ impl Car {
         Car {
             cfg: cfg.clone(),
             max_steer: cfg.max_steer_rad(),
-            state: CarState { x, y, yaw, ..Default::default() },
+            state: CarState {
+                x,
+                y,
+                yaw,
+                ..Default::default()
+            },
         }
     }
 
@@ -201,14 +211,38 @@ mod tests {
     #[test]
     fn full_throttle_reaches_but_does_not_exceed_top_speed() {
         let mut car = Car::new(&DynamicsConfig::default(), 0.0, 0.0, 0.0);
-        run(&mut car, Actuators { throttle: 1.0, ..Default::default() }, 5.0);
+        run(
+            &mut car,
+            Actuators {
+                throttle: 1.0,
+                ..Default::default()
+            },
+            5.0,
+        );
         let v5 = car.speed_kmh();
-        assert!((30.0..60.0).contains(&v5), "0-45 km/h takes the Twizy about 6 s: {v5}");
-        run(&mut car, Actuators { throttle: 1.0, ..Default::default() }, 120.0);
+        assert!(
+            (30.0..60.0).contains(&v5),
+            "0-45 km/h takes the Twizy about 6 s: {v5}"
+        );
+        run(
+            &mut car,
+            Actuators {
+                throttle: 1.0,
+                ..Default::default()
+            },
+            120.0,
+        );
         let v = car.speed_kmh();
         assert!((78.0..=80.5).contains(&v), "top speed {v}");
         // Full brake stops it and it stays stopped without rolling back.
-        run(&mut car, Actuators { brake: 1.0, ..Default::default() }, 10.0);
+        run(
+            &mut car,
+            Actuators {
+                brake: 1.0,
+                ..Default::default()
+            },
+            10.0,
+        );
         assert_eq!(car.state.speed_mps, 0.0);
     }
 
@@ -218,7 +252,11 @@ mod tests {
         let mut car = Car::new(&cfg, 0.0, 0.0, 0.0);
         car.state.speed_mps = 2.0;
         car.state.steering = -1.0;
-        let act = Actuators { steering_target: -1.0, throttle: 0.1, brake: 0.0 };
+        let act = Actuators {
+            steering_target: -1.0,
+            throttle: 0.1,
+            brake: 0.0,
+        };
         let (mut min_y, mut max_y) = (0.0_f32, 0.0_f32);
         for _ in 0..2000 {
             car.tick(act, 0.01);
@@ -229,7 +267,10 @@ mod tests {
         // centre point's radius is a little larger than the rear axle's 3.4 m.
         let diameter = max_y - min_y;
         let expect = 2.0 * (3.4_f32.powi(2) + (0.5 * cfg.wheelbase_m).powi(2)).sqrt();
-        assert!((diameter - expect).abs() < 0.1, "diameter {diameter} vs {expect}");
+        assert!(
+            (diameter - expect).abs() < 0.1,
+            "diameter {diameter} vs {expect}"
+        );
         assert!((0.5 * (max_y + min_y) - 3.4).abs() < 0.1);
     }
 
@@ -241,7 +282,13 @@ mod tests {
         let mut last = car.state.steering;
         for k in 0..300 {
             let target = if k < 150 { 1.0 } else { -1.0 };
-            car.tick(Actuators { steering_target: target, ..Default::default() }, 0.01);
+            car.tick(
+                Actuators {
+                    steering_target: target,
+                    ..Default::default()
+                },
+                0.01,
+            );
             assert!((car.state.steering - last).abs() <= per_tick + 1e-6);
             last = car.state.steering;
         }
@@ -249,7 +296,14 @@ mod tests {
         // NaN demands hold the wheel and brake.
         car.state.speed_mps = 3.0;
         let before = car.state.steering;
-        car.tick(Actuators { steering_target: f32::NAN, throttle: 1.0, brake: 0.0 }, 0.01);
+        car.tick(
+            Actuators {
+                steering_target: f32::NAN,
+                throttle: 1.0,
+                brake: 0.0,
+            },
+            0.01,
+        );
         assert_eq!(car.state.steering, before);
         assert!(car.state.pedal_force_n < 0.0);
     }

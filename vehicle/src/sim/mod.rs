@@ -88,7 +88,12 @@ pub struct Routes {
 impl Routes {
     /// The routes of a run.
     pub fn new(sim: &SimConfig, run_seed: u64) -> Routes {
-        Routes { sim: sim.clone(), run_seed, test: None, last_train: None }
+        Routes {
+            sim: sim.clone(),
+            run_seed,
+            test: None,
+            last_train: None,
+        }
     }
 
     /// The seed of the test route (`l2d sim render --seed N` shows the route of seed N).
@@ -106,8 +111,11 @@ impl Routes {
     pub fn road(&mut self, kind: EpisodeKind) -> Arc<Road> {
         match kind {
             EpisodeKind::Test { .. } => {
-                let (seed, len, traffic) =
-                    (self.test_seed(), self.sim.test_route_length_m, self.sim.traffic);
+                let (seed, len, traffic) = (
+                    self.test_seed(),
+                    self.sim.test_route_length_m,
+                    self.sim.traffic,
+                );
                 self.test
                     .get_or_insert_with(|| Arc::new(Road::generate(seed, len, traffic)))
                     .clone()
@@ -132,7 +140,9 @@ impl Routes {
 
     /// The weather a road is driven in: the config's, else the road seed's choice.
     pub fn weather(&self, road: &Road) -> Weather {
-        self.sim.weather.unwrap_or_else(|| Weather::from_seed(road.seed()))
+        self.sim
+            .weather
+            .unwrap_or_else(|| Weather::from_seed(road.seed()))
     }
 
     /// A world for an episode: its road and weather, the car at its start.

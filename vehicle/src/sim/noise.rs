@@ -84,8 +84,14 @@ pub fn value2(x: f32, y: f32, seed: u32) -> f32 {
     let fx = smooth(x - ix as f32);
     let fy = smooth(y - iy as f32);
     let (ox, oy) = seed_offset(seed);
-    let (x0, x1) = (((ix + ox) & TABLE_MASK) as usize, ((ix + ox + 1) & TABLE_MASK) as usize);
-    let (y0, y1) = (((iy + oy) & TABLE_MASK) as usize, ((iy + oy + 1) & TABLE_MASK) as usize);
+    let (x0, x1) = (
+        ((ix + ox) & TABLE_MASK) as usize,
+        ((ix + ox + 1) & TABLE_MASK) as usize,
+    );
+    let (y0, y1) = (
+        ((iy + oy) & TABLE_MASK) as usize,
+        ((iy + oy + 1) & TABLE_MASK) as usize,
+    );
     let (r0, r1) = (y0 * TABLE_N, y1 * TABLE_N);
     let a = TABLE[r0 + x0];
     let b = TABLE[r0 + x1];

@@ -148,13 +148,25 @@ impl RoadStyle {
     pub fn random(rng: &mut Pcg64Mcg, traffic: Traffic) -> RoadStyle {
         let two_lane = rng.random::<f32>() < 0.7;
         let paint = |rng: &mut Pcg64Mcg, p_yellow: f32| {
-            if rng.random::<f32>() < p_yellow { Paint::Yellow } else { Paint::White }
+            if rng.random::<f32>() < p_yellow {
+                Paint::Yellow
+            } else {
+                Paint::White
+            }
         };
         let (layout, lane_width_m, centre_marking) = if two_lane {
-            let m = if rng.random::<f32>() < 0.65 { Marking::Dashed } else { Marking::Solid };
+            let m = if rng.random::<f32>() < 0.65 {
+                Marking::Dashed
+            } else {
+                Marking::Solid
+            };
             (Layout::TwoLane, rng.random_range(2.8..3.4), m)
         } else {
-            (Layout::SingleLane, rng.random_range(3.3..4.0), Marking::None)
+            (
+                Layout::SingleLane,
+                rng.random_range(3.3..4.0),
+                Marking::None,
+            )
         };
         let centre_paint = paint(rng, 0.3);
         let u: f32 = rng.random();
@@ -173,8 +185,16 @@ impl RoadStyle {
             u if u < 0.8 => Verge::Gravel,
             _ => Verge::Dirt,
         };
-        let shoulder_m = if rng.random::<f32>() < 0.6 { rng.random_range(0.2..0.9) } else { 0.0 };
-        let shoulder = if rng.random::<f32>() < 0.5 { Verge::Gravel } else { Verge::Dirt };
+        let shoulder_m = if rng.random::<f32>() < 0.6 {
+            rng.random_range(0.2..0.9)
+        } else {
+            0.0
+        };
+        let shoulder = if rng.random::<f32>() < 0.5 {
+            Verge::Gravel
+        } else {
+            Verge::Dirt
+        };
         RoadStyle {
             layout,
             traffic,
@@ -243,7 +263,11 @@ impl RoadStyle {
             Layout::SingleLane => (-0.5 * w - pad, 0.5 * w + pad),
             Layout::TwoLane => {
                 let (near, far) = (-0.5 * w - pad, 1.5 * w + pad);
-                if self.road_side() > 0.0 { (near, far) } else { (-far, -near) }
+                if self.road_side() > 0.0 {
+                    (near, far)
+                } else {
+                    (-far, -near)
+                }
             }
         }
     }
@@ -254,7 +278,12 @@ impl RoadStyle {
         let mut out = Vec::new();
         let mut push = |lateral_m: f32, marking: Marking, paint: Paint| {
             if marking != Marking::None {
-                out.push(Line { lateral_m, width_m: self.line_width_m, marking, paint });
+                out.push(Line {
+                    lateral_m,
+                    width_m: self.line_width_m,
+                    marking,
+                    paint,
+                });
             }
         };
         let (l, r) = self.asphalt_bounds();
@@ -262,7 +291,11 @@ impl RoadStyle {
         push(l + inset, self.edge_marking, self.edge_paint);
         push(r - inset, self.edge_marking, self.edge_paint);
         if self.layout == Layout::TwoLane {
-            push(0.5 * w * self.road_side(), self.centre_marking, self.centre_paint);
+            push(
+                0.5 * w * self.road_side(),
+                self.centre_marking,
+                self.centre_paint,
+            );
         }
         out
     }
@@ -377,7 +410,9 @@ impl Road {
         let s0 = -LEAD_IN_M;
         let n = ((LEAD_IN_M + route_length_m + RUN_OUT_M) / SPACING_M).ceil() as usize + 1;
         let i0 = (LEAD_IN_M / SPACING_M).round() as usize;
-        let kappa: Vec<f32> = (0..n).map(|i| curvature(s0 + i as f32 * SPACING_M)).collect();
+        let kappa: Vec<f32> = (0..n)
+            .map(|i| curvature(s0 + i as f32 * SPACING_M))
+            .collect();
         // Integrate forward from s = 0 and backward to the lead-in start, in f64.
         let mut px = vec![0.0_f32; n];
         let mut py = vec![0.0_f32; n];
@@ -477,7 +512,11 @@ impl Road {
         let x = self.px[i] + (self.px[i + 1] - self.px[i]) * t;
         let y = self.py[i] + (self.py[i + 1] - self.py[i]) * t;
         let h = self.heading[i] + (self.heading[i + 1] - self.heading[i]) * t;
-        RoadPose { x, y, heading_rad: h }
+        RoadPose {
+            x,
+            y,
+            heading_rad: h,
+        }
     }
 
     /// The world point `lateral_m` to the right of the lane centre at `s`.
@@ -497,7 +536,9 @@ impl Road {
     /// The largest |curvature| within `s` in `[from, to]`, 1/m.
     pub fn max_curvature(&self, from: f32, to: f32) -> f32 {
         let (a, b) = (self.segment_at(from), self.segment_at(to) + 1);
-        self.curvature[a..=b].iter().fold(0.0, |m, k| m.max(k.abs()))
+        self.curvature[a..=b]
+            .iter()
+            .fold(0.0, |m, k| m.max(k.abs()))
     }
 
     #[inline(always)]
@@ -676,7 +717,14 @@ impl Grid {
                 }
             }
         }
-        Grid { x0: min_x, y0: min_y, nx, ny, cells, band_m }
+        Grid {
+            x0: min_x,
+            y0: min_y,
+            nx,
+            ny,
+            cells,
+            band_m,
+        }
     }
 
     #[inline(always)]
@@ -741,7 +789,13 @@ fn random_curvature_knots(rng: &mut Pcg64Mcg, length_m: f32) -> Vec<(f32, f32)> 
         } else if u < 0.57 {
             vec![bend(rng, (35.0, 100.0), (15.0, 60.0), sign, heading)]
         } else if u < 0.79 {
-            vec![bend(rng, (MIN_BEND_RADIUS_M, 25.0), (40.0, 100.0), sign, heading)]
+            vec![bend(
+                rng,
+                (MIN_BEND_RADIUS_M, 25.0),
+                (40.0, 100.0),
+                sign,
+                heading,
+            )]
         } else {
             let first = bend(rng, (18.0, 45.0), (25.0, 60.0), sign, heading);
             let mid = heading + first.0 * first.1;
@@ -758,8 +812,14 @@ fn random_curvature_knots(rng: &mut Pcg64Mcg, length_m: f32) -> Vec<(f32, f32)> 
     let mut knots = Vec::with_capacity(pieces.len() * 2);
     let mut start = -LEAD_IN_M;
     for (k, &(l, kappa)) in pieces.iter().enumerate() {
-        let ramp_in = if k == 0 { 0.0 } else { ramp(pieces[k - 1], (l, kappa)) };
-        let ramp_out = pieces.get(k + 1).map_or(0.0, |&next| ramp((l, kappa), next));
+        let ramp_in = if k == 0 {
+            0.0
+        } else {
+            ramp(pieces[k - 1], (l, kappa))
+        };
+        let ramp_out = pieces
+            .get(k + 1)
+            .map_or(0.0, |&next| ramp((l, kappa), next));
         knots.push((start + 0.5 * ramp_in, kappa));
         knots.push((start + l - 0.5 * ramp_out, kappa));
         start += l;
@@ -785,7 +845,10 @@ mod tests {
         let r = straight();
         let p = r.project([12.3, -0.8]);
         assert!((p.s - 12.3).abs() < 1e-4, "{p:?}");
-        assert!((p.lateral_m - 0.8).abs() < 1e-4, "right of the road is positive: {p:?}");
+        assert!(
+            (p.lateral_m - 0.8).abs() < 1e-4,
+            "right of the road is positive: {p:?}"
+        );
         assert!(p.heading_rad.abs() < 1e-6);
         let p = r.project([50.0, 1.25]);
         assert!((p.lateral_m + 1.25).abs() < 1e-4);
@@ -793,7 +856,14 @@ mod tests {
         // Before the route start, the lead-in.
         let p = r.project([-10.0, 0.0]);
         assert!((p.s + 10.0).abs() < 1e-4);
-        assert_eq!(r.pose_at(20.0), RoadPose { x: 20.0, y: 0.0, heading_rad: 0.0 });
+        assert_eq!(
+            r.pose_at(20.0),
+            RoadPose {
+                x: 20.0,
+                y: 0.0,
+                heading_rad: 0.0
+            }
+        );
         let q = r.point_at(20.0, 1.0);
         assert!((q[0] - 20.0).abs() < 1e-5 && (q[1] + 1.0).abs() < 1e-5);
     }
@@ -804,15 +874,28 @@ mod tests {
         let radius = 20.0_f32;
         // Three radians of circle, then straight (a longer circle would overlap itself).
         let r = Road::with_curvature(RoadStyle::plain(3.0), 50.0, |s| {
-            if (0.0..=60.0).contains(&s) { 1.0 / radius } else { 0.0 }
+            if (0.0..=60.0).contains(&s) {
+                1.0 / radius
+            } else {
+                0.0
+            }
         });
         for &(angle, lat) in &[(0.3_f32, 0.5_f32), (1.2, -1.1), (2.0, 0.0), (2.5, 1.4)] {
             // A point at `lat` right of the circle (outside for a left bend) at this angle.
             let rr = radius + lat;
             let p = [rr * angle.sin(), radius - rr * angle.cos()];
             let pr = r.project(p);
-            assert!((pr.s - radius * angle).abs() < 0.01, "s {} vs {}", pr.s, radius * angle);
-            assert!((pr.lateral_m - lat).abs() < 0.005, "lateral {} vs {lat}", pr.lateral_m);
+            assert!(
+                (pr.s - radius * angle).abs() < 0.01,
+                "s {} vs {}",
+                pr.s,
+                radius * angle
+            );
+            assert!(
+                (pr.lateral_m - lat).abs() < 0.005,
+                "lateral {} vs {lat}",
+                pr.lateral_m
+            );
             assert!((wrap_angle(pr.heading_rad - angle)).abs() < 0.01);
             let pose = r.pose_at(radius * angle);
             assert!((pose.x - radius * angle.sin()).abs() < 0.01);
@@ -835,13 +918,25 @@ mod tests {
                 let slow = r.project_brute_force(p);
                 assert!((fast.lateral_m.abs() - slow.lateral_m.abs()).abs() < 1e-3);
                 let render = r.project_fast(p).unwrap();
-                assert!((render.lateral_m - slow.lateral_m).abs() < 0.05, "{render:?} vs {slow:?}");
-                assert!((render.s - slow.s).abs() < 0.02 + 0.03 * lat.abs(), "{lat} {render:?} vs {slow:?}");
+                assert!(
+                    (render.lateral_m - slow.lateral_m).abs() < 0.05,
+                    "{render:?} vs {slow:?}"
+                );
+                assert!(
+                    (render.s - slow.s).abs() < 0.02 + 0.03 * lat.abs(),
+                    "{lat} {render:?} vs {slow:?}"
+                );
                 // Polyline joins: the two segments at a vertex agree to ~ spacing × offset × κ.
                 let tol = 0.01 + 0.01 * lat.abs();
-                assert!((fast.s - slow.s).abs() < tol, "seed {seed}: {fast:?} vs {slow:?}");
+                assert!(
+                    (fast.s - slow.s).abs() < tol,
+                    "seed {seed}: {fast:?} vs {slow:?}"
+                );
                 let near = r.project_near(p, r.segment_at(s));
-                assert!((near.s - slow.s).abs() < tol, "seed {seed}: {near:?} vs {slow:?}");
+                assert!(
+                    (near.s - slow.s).abs() < tol,
+                    "seed {seed}: {near:?} vs {slow:?}"
+                );
             }
         }
     }
@@ -872,7 +967,10 @@ mod tests {
         let mut style = RoadStyle::plain(3.0);
         assert_eq!(style.lane_bounds(), (-1.5, 1.5));
         let centre = *style.lines().last().unwrap();
-        assert!(centre.lateral_m > 0.0, "keep left: centre line on the right");
+        assert!(
+            centre.lateral_m > 0.0,
+            "keep left: centre line on the right"
+        );
         assert!(style.asphalt_bounds().1 > 4.0);
         style.traffic = Traffic::Right;
         assert!(style.asphalt_bounds().0 < -4.0);

@@ -9,9 +9,7 @@ use super::dynamics::Actuators;
 use super::{Routes, SimConfig, World};
 use crate::camera::CameraConfig;
 use crate::control::{ActionLimiter, ControlConfig, SpeedController};
-use crate::{
-    Action, EpisodeEnd, EpisodeKind, Image, Observation, Step, Vehicle, VehicleStatus,
-};
+use crate::{Action, EpisodeEnd, EpisodeKind, Image, Observation, Step, Vehicle, VehicleStatus};
 
 /// The simulated car.
 pub struct SimVehicle {
@@ -89,7 +87,10 @@ impl Vehicle for SimVehicle {
 
     fn step(&mut self, action: Action) -> anyhow::Result<Step> {
         if let Some(end) = self.ended {
-            bail!("sim: the episode has ended ({}); call wait_for_reset first", end.label());
+            bail!(
+                "sim: the episode has ended ({}); call wait_for_reset first",
+                end.label()
+            );
         }
         let Some(world) = self.world.as_mut() else {
             bail!("sim: step before the first wait_for_reset");
@@ -101,7 +102,10 @@ impl Vehicle for SimVehicle {
                 tracing::warn!("sim: {e}; stopping the car");
                 world.halt();
                 self.ended = Some(EpisodeEnd::InvalidAction);
-                let applied = Action { steering: world.steering(), speed_setpoint_kmh: 0.0 };
+                let applied = Action {
+                    steering: world.steering(),
+                    speed_setpoint_kmh: 0.0,
+                };
                 let truth = Some(world.truth());
                 return Ok(Step {
                     obs: self.observe(),
@@ -116,8 +120,16 @@ impl Vehicle for SimVehicle {
         let mut end = None;
         for _ in 0..self.ctl.ticks_per_step() {
             let (throttle, brake) =
-                self.speed.tick(applied.speed_setpoint_kmh, world.speed_kmh(), dt);
-            world.tick(Actuators { steering_target: applied.steering, throttle, brake }, dt);
+                self.speed
+                    .tick(applied.speed_setpoint_kmh, world.speed_kmh(), dt);
+            world.tick(
+                Actuators {
+                    steering_target: applied.steering,
+                    throttle,
+                    brake,
+                },
+                dt,
+            );
             end = if let Some(r) = world.safety_driver() {
                 Some(EpisodeEnd::Disengaged(r))
             } else if self.ctl.over_speed_limit(world.speed_kmh()) {
@@ -143,7 +155,13 @@ impl Vehicle for SimVehicle {
             world.halt();
         }
         self.ended = end;
-        Ok(Step { obs: self.observe(), reward_m, end, applied, truth })
+        Ok(Step {
+            obs: self.observe(),
+            reward_m,
+            end,
+            applied,
+            truth,
+        })
     }
 
     fn stop(&mut self) -> anyhow::Result<()> {
@@ -158,6 +176,9 @@ impl Vehicle for SimVehicle {
             Some(w) => format!("sim (road {:016x}, {})", w.road().seed(), w.weather()),
             None => "sim".to_string(),
         };
-        VehicleStatus { description, link: None }
+        VehicleStatus {
+            description,
+            link: None,
+        }
     }
 }

@@ -29,8 +29,13 @@ pub enum Weather {
 
 impl Weather {
     /// Every weather, in the order of its documentation.
-    pub const ALL: [Weather; 5] =
-        [Weather::Clear, Weather::Overcast, Weather::Dusk, Weather::Fog, Weather::Rain];
+    pub const ALL: [Weather; 5] = [
+        Weather::Clear,
+        Weather::Overcast,
+        Weather::Dusk,
+        Weather::Fog,
+        Weather::Rain,
+    ];
 
     /// The snake_case name (`clear`, `overcast`, `dusk`, `fog`, `rain`).
     pub fn name(&self) -> &'static str {
@@ -115,7 +120,8 @@ impl Atmosphere {
     /// The atmosphere of `weather`, with small seeded variations of light and colour.
     pub fn new(weather: Weather, seed: u64) -> Atmosphere {
         let mut rng = Pcg64Mcg::seed_from_u64(mix64(seed, 0x4154_4d4f));
-        let mut jitter = |base: f32, spread: f32| base * (1.0 + spread * (rng.random::<f32>() * 2.0 - 1.0));
+        let mut jitter =
+            |base: f32, spread: f32| base * (1.0 + spread * (rng.random::<f32>() * 2.0 - 1.0));
         let bright = jitter(1.0, 0.08);
         let cover = jitter(1.0, 0.5);
         let vis = jitter(1.0, 0.25);
@@ -203,11 +209,17 @@ mod tests {
     fn weather_parses_names_and_reports_valid_values() {
         for w in Weather::ALL {
             assert_eq!(w.name().parse::<Weather>().unwrap(), w);
-            assert_eq!(serde_json::to_string(&w).unwrap(), format!("\"{}\"", w.name()));
+            assert_eq!(
+                serde_json::to_string(&w).unwrap(),
+                format!("\"{}\"", w.name())
+            );
         }
         assert_eq!("Fog".parse::<Weather>().unwrap(), Weather::Fog);
         let e = "snow".parse::<Weather>().unwrap_err().to_string();
-        assert_eq!(e, "unknown weather 'snow' (valid: clear, overcast, dusk, fog, rain)");
+        assert_eq!(
+            e,
+            "unknown weather 'snow' (valid: clear, overcast, dusk, fog, rain)"
+        );
         assert!(!e.contains('\n'));
     }
 

@@ -60,7 +60,10 @@ impl World {
     pub fn tick(&mut self, act: Actuators, dt: f32) {
         self.car.tick(act, dt);
         let st = &self.car.state;
-        self.proj = self.scene.road().project_near([st.x, st.y], self.proj.segment);
+        self.proj = self
+            .scene
+            .road()
+            .project_near([st.x, st.y], self.proj.segment);
         if dt.is_finite() && dt > 0.0 {
             self.time_s += dt as f64;
         }
@@ -69,7 +72,8 @@ impl World {
     /// Draw the camera frame of the current pose (`img` is resized to the camera's size).
     pub fn render(&self, img: &mut Image) {
         let st = &self.car.state;
-        self.scene.render(&self.camera, &self.haze, st.x, st.y, st.yaw, img);
+        self.scene
+            .render(&self.camera, &self.haze, st.x, st.y, st.yaw, img);
     }
 
     /// What each pixel of the current frame shows (tests, tools).

@@ -1,0 +1,98 @@
+//! `l2d sim render` and `l2d bench --only sim` as a user runs them: files written, one-line
+//! errors and exit code 2 for bad arguments.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn l2d(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_l2d"))
+        .args(args)
+        .output()
+        .expect("run l2d");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("l2d-sim-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+#[test]
+fn render_writes_a_png_of_the_asked_size() {
+    let out = scratch("frame.png");
+    let (code, _, err) = l2d(&[
+        "sim",
+        "render",
+        "--seed",
+        "4",
+        "--weather",
+        "fog",
+        "--size",
+        "96x48",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let bytes = std::fs::read(&out).unwrap();
+    assert_eq!(&bytes[1..4], b"PNG");
+    // IHDR: width and height, big-endian, at bytes 16..24.
+    assert_eq!(u32::from_be_bytes(bytes[16..20].try_into().unwrap()), 96);
+    assert_eq!(u32::from_be_bytes(bytes[20..24].try_into().unwrap()), 48);
+    // Same arguments, same bytes.
+    let again = scratch("frame2.png");
+    let (code, _, _) = l2d(&[
+        "sim",
+        "render",
+        "--seed",
+        "4",
+        "--weather",
+        "fog",
+        "--size",
+        "96x48",
+        "--out",
+        again.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0);
+    assert_eq!(bytes, std::fs::read(&again).unwrap());
+}
+
+#[test]
+fn bad_render_arguments_give_one_line_and_exit_code_2() {
+    let out = scratch("bad.png");
+    let out = out.to_str().unwrap();
+    let cases: [(&[&str], &str); 4] = [
+        (
+            &["sim", "render", "--weather", "snow", "--out", out],
+            "unknown weather 'snow' (valid: clear, overcast, dusk, fog, rain)",
+        ),
+        (&["sim", "render", "--size", "0x64", "--out", out], "--size"),
+        (&["sim", "render", "--size", "big", "--out", out], "--size"),
+        (
+            &["sim", "render", "--out", "/nonexistent-dir/x/frame.png"],
+            "/nonexistent-dir/x/frame.png",
+        ),
+    ];
+    for (args, needle) in cases {
+        let (code, _, err) = l2d(args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn bench_prints_json_with_the_sim_figure() {
+    let (code, out, err) = l2d(&["bench", "--json", "--only", "sim", "--seconds", "0.2"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).expect(&out);
+    assert!(v["sim_steps_per_s"].as_f64().unwrap() > 0.0, "{v}");
+    assert!(v["cores"].as_u64().unwrap() >= 1);
+    let (code, _, err) = l2d(&["bench", "--only", "gpu"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("unknown benchmark 'gpu'"), "{err}");
+}
