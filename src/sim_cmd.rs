@@ -155,14 +155,17 @@ pub fn run_bench(args: &BenchArgs) -> anyhow::Result<()> {
     )
     .context("the simulator benchmark failed")?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let per_cpu = r.steps_per_cpu_s();
     if args.json {
-        println!(
-            "{}",
-            serde_json::json!({ "sim_steps_per_s": r.steps_per_s.round(), "cores": cores })
-        );
+        let mut v = serde_json::json!({ "sim_steps_per_s": r.steps_per_s.round(), "cores": cores });
+        if let Some(c) = per_cpu {
+            v["sim_steps_per_cpu_s"] = serde_json::json!(c.round());
+        }
+        println!("{v}");
     } else {
+        let cpu = per_cpu.map_or(String::new(), |c| format!(", {c:.0} per CPU-second"));
         println!(
-            "sim: {:.0} policy steps/s on one thread (64x64 frames, {} steps, {} episodes, {:.1} s; {} cores)",
+            "sim: {:.0} policy steps/s on one thread{cpu} (64x64 frames, {} steps, {} episodes, {:.1} s; {} cores)",
             r.steps_per_s, r.steps, r.episodes, r.seconds, cores
         );
     }

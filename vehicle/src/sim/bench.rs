@@ -30,8 +30,32 @@ pub struct BenchResult {
     pub episodes: u64,
     /// Wall-clock seconds.
     pub seconds: f64,
-    /// Policy steps per second.
+    /// Policy steps per second of wall-clock time.
     pub steps_per_s: f64,
+    /// CPU seconds this thread used (Linux; `None` elsewhere). On a loaded machine the
+    /// thread gets less than a core and `steps / cpu_seconds` is the one-core figure.
+    pub cpu_seconds: Option<f64>,
+}
+
+impl BenchResult {
+    /// Policy steps per second of this thread's CPU time, when known.
+    pub fn steps_per_cpu_s(&self) -> Option<f64> {
+        self.cpu_seconds
+            .filter(|&c| c > 0.0)
+            .map(|c| self.steps as f64 / c)
+    }
+}
+
+/// CPU time used by the calling thread so far, seconds (Linux `/proc/thread-self/stat`,
+/// 10 ms resolution); `None` where that file is missing.
+pub fn thread_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/thread-self/stat").ok()?;
+    // Fields after the command name in parentheses: state is field 3, utime 14, stime 15.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let utime: f64 = fields.get(11)?.parse().ok()?;
+    let stime: f64 = fields.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
 }
 
 /// Drive training episodes with [`lane_follower`] on this thread for at least `duration`
@@ -45,6 +69,7 @@ pub fn steps_per_second(
     duration: Duration,
 ) -> anyhow::Result<BenchResult> {
     let mut car = SimVehicle::new(sim, cam, ctl, seed);
+    let cpu0 = thread_cpu_seconds();
     let start = Instant::now();
     let (mut steps, mut episodes) = (0_u64, 0_u64);
     let mut checksum = 0_u64;
@@ -67,11 +92,16 @@ pub fn steps_per_second(
         }
     }
     let seconds = start.elapsed().as_secs_f64();
+    let cpu_seconds = match (cpu0, thread_cpu_seconds()) {
+        (Some(a), Some(b)) => Some(b - a),
+        _ => None,
+    };
     tracing::debug!(checksum, "sim bench done");
     Ok(BenchResult {
         steps,
         episodes,
         seconds,
         steps_per_s: steps as f64 / seconds,
+        cpu_seconds,
     })
 }

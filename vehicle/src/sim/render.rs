@@ -197,6 +197,8 @@ pub struct Scene {
     n_lines: usize,
     dash_m: f32,
     dash_period_m: f32,
+    /// Fraction of a dashed line that is paint.
+    dash_duty: f32,
     wear: f32,
     /// Asphalt colour, lit (and darkened when wet).
     asphalt_rgb: Rgb,
@@ -360,6 +362,7 @@ impl Scene {
             lines,
             dash_m: st.dash_m,
             dash_period_m: st.dash_period_m,
+            dash_duty: st.dash_m / st.dash_period_m,
             wear: st.wear,
             asphalt_rgb: scale(mul(st.asphalt_rgb, light), 1.0 - 0.4 * wet),
             asphalt_texture: st.asphalt_texture,
@@ -515,11 +518,15 @@ impl Scene {
             }
             let mut cov = coverage_inv(lat, f_lat, inv_f_lat, line.lo, line.hi);
             if line.dashed {
-                cov *= dash_coverage(s, f_s, self.dash_m, self.dash_period_m);
+                cov *= if f_s >= self.dash_period_m {
+                    self.dash_duty
+                } else {
+                    dash_coverage(s, f_s, self.dash_m, self.dash_period_m)
+                };
             }
-            if self.wear > 0.0 && cov > 0.0 {
+            if self.wear > 0.0 && cov > 0.0 && f_s < 1.2 {
                 let w = self.worn[i] + (self.worn[i + 1] - self.worn[i]) * f;
-                cov *= 1.0 - self.wear * w * (1.2 / f_s - 1.0).clamp(0.0, 1.0);
+                cov *= 1.0 - self.wear * w * (1.2 / f_s - 1.0).min(1.0);
             }
             if cov > 0.0 {
                 c = mix(c, line.rgb, cov);

@@ -729,16 +729,13 @@ impl Grid {
 
     #[inline(always)]
     fn lookup(&self, x: f32, y: f32) -> Option<u32> {
-        let fx = (x - self.x0) * (1.0 / CELL_M);
-        let fy = (y - self.y0) * (1.0 / CELL_M);
-        if !(fx >= 0.0 && fy >= 0.0) {
+        let cx = super::noise::fast_floor((x - self.x0) * (1.0 / CELL_M));
+        let cy = super::noise::fast_floor((y - self.y0) * (1.0 / CELL_M));
+        // Negative cells wrap to huge unsigned values and fail the bounds test.
+        if (cx as u32 as usize) >= self.nx || (cy as u32 as usize) >= self.ny {
             return None;
         }
-        let (cx, cy) = (fx as usize, fy as usize);
-        if cx >= self.nx || cy >= self.ny {
-            return None;
-        }
-        let v = self.cells[cy * self.nx + cx];
+        let v = self.cells[cy as usize * self.nx + cx as usize];
         (v != u32::MAX).then_some(v)
     }
 }
