@@ -8,4 +8,7 @@
 
 pub mod conv;
 pub mod messages;
+pub mod policy;
+pub mod runfolder;
 pub mod summary;
+pub mod workflow;

@@ -1,0 +1,599 @@
+//! The task workflow of the paper's Figure 2 and the agent thread that runs it.
+//!
+//! The agent thread owns the policy (learner, replay buffer, noise, random state), the
+//! vehicle, the undo stack and the run folder. It waits for a [`Command`], runs the task
+//! (request task → wait for the reset → run it), and reports everything as [`Event`]s.
+//!
+//! Invariants:
+//! - An undo snapshot is taken before every train and test task; undo restores it exactly,
+//!   so `train, undo, train` ends in the same state as `train`.
+//! - A task that does not finish (quit during an episode, a vehicle error) is rolled back to
+//!   its snapshot: the run's state only ever holds finished tasks.
+//! - After every finished task the summary and the checkpoint are rewritten and one line is
+//!   appended to `events.jsonl`.
+//! - The car is stopped whenever an episode ends early, on any error, and before exit.
+
+use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use l2d_vehicle::{DisengageReason, EpisodeEnd, EpisodeKind, Observation, Vehicle};
+use serde::{Deserialize, Serialize};
+
+use crate::messages::{
+    Command, EpisodeTask, Event, OptimiseProgress, RunInfo, Status, Task, Telemetry,
+};
+use crate::policy::{ActionScale, Policy, PolicyKind, PolicySnapshot, RandomPolicy, ZeroPolicy};
+use crate::runfolder::RunFolder;
+use crate::summary::{EpisodeRecord, Summary, Table};
+
+/// The state representation the learner sees.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StateKind {
+    /// The camera image itself, through the conv encoder.
+    Pixels,
+    /// The latent mean of a VAE trained on the first exploration episodes.
+    Vae,
+}
+
+impl StateKind {
+    /// `pixels` or `vae`.
+    pub fn name(self) -> &'static str {
+        match self {
+            StateKind::Pixels => "pixels",
+            StateKind::Vae => "vae",
+        }
+    }
+}
+
+/// Settings of the task workflow.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AgentConfig {
+    /// Which policy drives: `learned`, `zero` or `random`.
+    pub policy: PolicyKind,
+    /// The state representation: `pixels` or `vae`.
+    pub state: StateKind,
+    /// How many tasks undo can revert (older snapshots are dropped).
+    pub undo_depth: usize,
+    /// A test drive ends after this many disengagements even if the route is not done.
+    pub test_max_disengagements: u32,
+    /// The zero policy's constant speed set-point, km/h.
+    pub zero_speed_kmh: f32,
+    /// The random policy's OU mean reversion θ.
+    pub random_theta: f32,
+    /// The random policy's OU noise σ.
+    pub random_sigma: f32,
+    /// Telemetry events per second of wall-clock time, at most.
+    pub telemetry_hz: f32,
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        Self {
+            policy: PolicyKind::Learned,
+            state: StateKind::Pixels,
+            undo_depth: 20,
+            test_max_disengagements: 100,
+            zero_speed_kmh: 8.0,
+            random_theta: 0.6,
+            random_sigma: 0.4,
+            telemetry_hz: 10.0,
+        }
+    }
+}
+
+/// Everything the agent thread needs to start.
+pub struct AgentSetup {
+    /// Workflow settings.
+    pub config: AgentConfig,
+    /// The run's seed.
+    pub seed: u64,
+    /// The effective config of the whole run, recorded in the summary.
+    pub config_json: serde_json::Value,
+    /// The vehicle to drive.
+    pub vehicle: Box<dyn Vehicle>,
+    /// The run folder (already created and locked).
+    pub run: RunFolder,
+    /// Action scaling (the top speed set-point).
+    pub scale: ActionScale,
+    /// Length of one policy step, seconds (for pacing).
+    pub policy_step_s: f32,
+    /// Simulated seconds per wall-clock second; 0 runs as fast as possible.
+    pub realtime: f32,
+}
+
+/// The driver's side of a running agent thread.
+pub struct AgentHandle {
+    /// Send commands here.
+    pub commands: Sender<Command>,
+    /// Events arrive here.
+    pub events: Receiver<Event>,
+    /// The thread; it returns the final summary.
+    pub thread: JoinHandle<Result<Summary>>,
+}
+
+/// Start the agent thread.
+pub fn spawn(setup: AgentSetup) -> Result<AgentHandle> {
+    let (cmd_tx, cmd_rx) = mpsc::channel();
+    let (ev_tx, ev_rx) = mpsc::channel();
+    let agent = Agent::new(setup, cmd_rx, ev_tx)?;
+    let thread = std::thread::Builder::new()
+        .name("agent".into())
+        .spawn(move || agent.run())
+        .context("cannot start the agent thread")?;
+    Ok(AgentHandle {
+        commands: cmd_tx,
+        events: ev_rx,
+        thread,
+    })
+}
+
+/// Counters that an undo restores.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+struct Counters {
+    train_episodes: u64,
+    test_drives: u64,
+}
+
+/// What an undo goes back to.
+struct Snapshot {
+    task: EpisodeTask,
+    index: u64,
+    policy: PolicySnapshot,
+    counters: Counters,
+    records: usize,
+}
+
+/// How a task ended.
+enum Outcome {
+    Finished,
+    /// Quit during an episode: roll back and finish the run.
+    Interrupted,
+}
+
+/// How an episode ended.
+enum Driven {
+    Ended(EpisodeRecord),
+    Interrupted,
+}
+
+struct Agent {
+    config: AgentConfig,
+    kind: PolicyKind,
+    config_json: serde_json::Value,
+    vehicle: Box<dyn Vehicle>,
+    run: RunFolder,
+    scale: ActionScale,
+    policy_step: Duration,
+    realtime: f32,
+    policy: Policy,
+    counters: Counters,
+    records: Vec<EpisodeRecord>,
+    undo: Vec<Snapshot>,
+    commands: Receiver<Command>,
+    events: Sender<Event>,
+    quit: bool,
+}
+
+impl Agent {
+    fn new(s: AgentSetup, commands: Receiver<Command>, events: Sender<Event>) -> Result<Agent> {
+        let policy = match s.config.policy {
+            PolicyKind::Zero => Policy::Zero(ZeroPolicy {
+                speed_kmh: s.config.zero_speed_kmh,
+            }),
+            PolicyKind::Random => Policy::Random(RandomPolicy::new(
+                s.config.random_theta,
+                s.config.random_sigma,
+                s.seed,
+            )),
+            PolicyKind::Learned => {
+                anyhow::bail!("the learned policy is not available in this build yet")
+            }
+        };
+        Ok(Agent {
+            kind: s.config.policy,
+            config: s.config,
+            config_json: s.config_json,
+            vehicle: s.vehicle,
+            run: s.run,
+            scale: s.scale,
+            policy_step: Duration::from_secs_f32(s.policy_step_s),
+            realtime: s.realtime,
+            policy,
+            counters: Counters::default(),
+            records: Vec::new(),
+            undo: Vec::new(),
+            commands,
+            events,
+            quit: false,
+        })
+    }
+
+    fn emit(&self, e: Event) {
+        // The driver may have gone (console closed); the agent still finishes and saves.
+        self.events.send(e).ok();
+    }
+
+    fn refuse(&self, why: String) {
+        tracing::warn!("refused: {why}");
+        self.emit(Event::Refused(why));
+    }
+
+    fn status(&self) -> Status {
+        Status {
+            undo_depth: self.undo.len(),
+            train_episodes: self.counters.train_episodes,
+            test_drives: self.counters.test_drives,
+            noise_scale: self.policy.noise_scale(),
+            exploring: self.policy.exploring(),
+        }
+    }
+
+    fn info(&self) -> RunInfo {
+        RunInfo {
+            run_id: self.run.run_id(),
+            run_dir: self.run.dir().display().to_string(),
+            vehicle: self.vehicle.status(),
+            state: self.config.state.name().into(),
+            policy: self.kind.name().into(),
+            noise_half_life: 250.0,
+            optimise_steps: 250,
+            exploration_episodes: 0,
+        }
+    }
+
+    fn summary(&self) -> Summary {
+        Summary {
+            run_id: self.run.run_id(),
+            config: self.config_json.clone(),
+            episodes: self.records.clone(),
+            table: Table::from_episodes(&self.records),
+        }
+    }
+
+    fn run(mut self) -> Result<Summary> {
+        self.emit(Event::Started(self.info()));
+        let result = self.serve();
+        // Whatever happened, bring the car to rest and leave a summary behind.
+        if let Err(e) = self.vehicle.stop() {
+            tracing::error!("stopping the vehicle failed: {e:#}");
+        }
+        let summary = self.summary();
+        let saved = self.run.write_summary(&summary);
+        match result.and(saved) {
+            Ok(()) => {
+                tracing::info!("run finished: {}", self.run.dir().display());
+                self.emit(Event::Finished(Box::new(summary.clone())));
+                Ok(summary)
+            }
+            Err(e) => {
+                tracing::error!("run failed: {e:#}");
+                self.emit(Event::Error(format!("{e:#}")));
+                self.emit(Event::Finished(Box::new(summary)));
+                Err(e)
+            }
+        }
+    }
+
+    /// Take commands until done.
+    fn serve(&mut self) -> Result<()> {
+        self.run.write_summary(&self.summary())?;
+        loop {
+            self.emit(Event::Idle(self.status()));
+            let cmd = self.commands.recv().unwrap_or(Command::Quit);
+            match cmd {
+                Command::Run(task @ (Task::Train | Task::Test)) => self.task(task)?,
+                Command::Run(Task::Undo) => self.undo()?,
+                Command::Run(Task::Done) | Command::Quit => {
+                    self.emit(Event::TaskStarted {
+                        task: Task::Done,
+                        index: 0,
+                    });
+                    return Ok(());
+                }
+                Command::Disengage => {
+                    self.refuse("no episode is running: nothing to take over".into())
+                }
+            }
+            if self.quit {
+                return Ok(());
+            }
+        }
+    }
+
+    fn snapshot(&self, task: EpisodeTask) -> Result<Snapshot> {
+        let index = match task {
+            EpisodeTask::Train => self.counters.train_episodes,
+            EpisodeTask::Test => self.counters.test_drives,
+        };
+        Ok(Snapshot {
+            task,
+            index,
+            policy: self.policy.snapshot()?,
+            counters: self.counters,
+            records: self.records.len(),
+        })
+    }
+
+    fn restore(&mut self, s: &Snapshot) -> Result<()> {
+        self.policy.restore(&s.policy)?;
+        self.counters = s.counters;
+        Ok(())
+    }
+
+    /// Run a train or test task with its undo snapshot, roll it back if it does not finish.
+    fn task(&mut self, task: Task) -> Result<()> {
+        let kind = if task == Task::Train {
+            EpisodeTask::Train
+        } else {
+            EpisodeTask::Test
+        };
+        let snap = self.snapshot(kind)?;
+        self.emit(Event::TaskStarted {
+            task,
+            index: snap.index,
+        });
+        tracing::info!("{} {} started", task.name(), snap.index);
+        let outcome = match kind {
+            EpisodeTask::Train => self.train(),
+            EpisodeTask::Test => self.test(),
+        };
+        match outcome {
+            Ok(Outcome::Finished) => {
+                self.undo.push(snap);
+                if self.undo.len() > self.config.undo_depth {
+                    self.undo.remove(0);
+                }
+                self.after_task(task)
+            }
+            Ok(Outcome::Interrupted) => {
+                tracing::warn!(
+                    "{} {} interrupted: rolled back, it is not part of the run",
+                    task.name(),
+                    snap.index
+                );
+                self.rollback(&snap)?;
+                self.quit = true;
+                Ok(())
+            }
+            Err(e) => {
+                self.vehicle.stop().ok();
+                self.rollback(&snap)?;
+                let msg = format!(
+                    "{} {} failed and was rolled back: {e:#}",
+                    task.name(),
+                    snap.index
+                );
+                tracing::error!("{msg}");
+                self.emit(Event::Error(msg));
+                Ok(())
+            }
+        }
+    }
+
+    fn rollback(&mut self, snap: &Snapshot) -> Result<()> {
+        self.restore(snap)?;
+        if self.records.len() > snap.records {
+            self.records.truncate(snap.records);
+            self.emit(Event::Undone {
+                task: snap.task,
+                index: snap.index,
+            });
+        }
+        Ok(())
+    }
+
+    /// Record a finished task in the run folder.
+    fn after_task(&mut self, task: Task) -> Result<()> {
+        let table = Table::from_episodes(&self.records);
+        self.run.append_event(&serde_json::json!({
+            "task": task.name(),
+            "train_episodes": self.counters.train_episodes,
+            "test_drives": self.counters.test_drives,
+            "table": table,
+        }))?;
+        self.run.write_summary(&self.summary())
+    }
+
+    fn undo(&mut self) -> Result<()> {
+        let Some(snap) = self.undo.pop() else {
+            self.refuse("nothing to undo".into());
+            return Ok(());
+        };
+        self.emit(Event::TaskStarted {
+            task: Task::Undo,
+            index: snap.index,
+        });
+        self.restore(&snap)?;
+        for r in &mut self.records[snap.records..] {
+            r.undone = true;
+        }
+        tracing::info!("undid {} {}", snap.task.name(), snap.index);
+        self.emit(Event::Undone {
+            task: snap.task,
+            index: snap.index,
+        });
+        self.after_task(Task::Undo)
+    }
+
+    fn train(&mut self) -> Result<Outcome> {
+        let index = self.counters.train_episodes;
+        self.emit(Event::WaitingForReset {
+            task: EpisodeTask::Train,
+            index,
+            segment: 0,
+            start_m: 0.0,
+        });
+        let obs = self
+            .vehicle
+            .wait_for_reset(EpisodeKind::Train { episode: index })?;
+        let exploring = self.policy.exploring();
+        let noise = self.policy.noise_scale();
+        self.policy.begin_episode();
+        let mut record = match self.drive(obs, EpisodeTask::Train, index, 0, 0.0, true)? {
+            Driven::Ended(r) => r,
+            Driven::Interrupted => return Ok(Outcome::Interrupted),
+        };
+        record.noise_scale = noise;
+        record.exploring = exploring;
+        self.counters.train_episodes += 1;
+        self.emit(Event::EpisodeEnded(record.clone()));
+        self.records.push(record);
+        Ok(Outcome::Finished)
+    }
+
+    fn test(&mut self) -> Result<Outcome> {
+        let index = self.counters.test_drives;
+        let mut start_m = 0.0f32;
+        let mut segment = 0u32;
+        loop {
+            self.emit(Event::WaitingForReset {
+                task: EpisodeTask::Test,
+                index,
+                segment,
+                start_m,
+            });
+            let obs = self.vehicle.wait_for_reset(EpisodeKind::Test { start_m })?;
+            self.policy.begin_episode();
+            let record = match self.drive(obs, EpisodeTask::Test, index, segment, start_m, false)? {
+                Driven::Ended(r) => r,
+                Driven::Interrupted => return Ok(Outcome::Interrupted),
+            };
+            self.emit(Event::EpisodeEnded(record.clone()));
+            let go_on = record.disengagement && segment + 1 < self.config.test_max_disengagements;
+            start_m += record.distance_m.max(0.0);
+            self.records.push(record);
+            if !go_on {
+                break;
+            }
+            segment += 1;
+        }
+        self.counters.test_drives += 1;
+        Ok(Outcome::Finished)
+    }
+
+    /// Drive one episode from `obs` until it ends.
+    fn drive(
+        &mut self,
+        mut obs: Observation,
+        task: EpisodeTask,
+        index: u64,
+        segment: u32,
+        start_m: f32,
+        explore: bool,
+    ) -> Result<Driven> {
+        let started = Instant::now();
+        let telemetry_every = Duration::from_secs_f32(1.0 / self.config.telemetry_hz.max(0.1));
+        let mut last_telemetry: Option<Instant> = None;
+        let mut distance = 0.0f32;
+        let mut steps = 0u32;
+        let end = loop {
+            if let Some(end) = self.poll_during_episode(task, index)? {
+                match end {
+                    Some(end) => break end,
+                    None => return Ok(Driven::Interrupted),
+                }
+            }
+            let action = self.policy.act(&obs, explore, &self.scale)?;
+            let step = self.vehicle.step(action)?;
+            steps += 1;
+            distance += step.reward_m;
+            if self.realtime > 0.0 {
+                let due = started + self.policy_step.mul_f32(steps as f32 / self.realtime);
+                if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                    std::thread::sleep(wait);
+                }
+            }
+            let now = Instant::now();
+            if step.end.is_some()
+                || last_telemetry.is_none_or(|t| now.duration_since(t) >= telemetry_every)
+            {
+                last_telemetry = Some(now);
+                self.emit(Event::Telemetry(Box::new(Telemetry {
+                    task,
+                    index,
+                    segment,
+                    step: steps,
+                    t_s: steps as f32 * self.policy_step.as_secs_f32(),
+                    speed_kmh: step.obs.speed_kmh,
+                    setpoint_kmh: step.applied.speed_setpoint_kmh,
+                    steering_cmd: step.applied.steering,
+                    steering_measured: step.obs.steering,
+                    distance_m: distance,
+                    frame: Some(step.obs.image.clone()),
+                })));
+            }
+            obs = step.obs;
+            if let Some(end) = step.end {
+                break end;
+            }
+        };
+        if end != EpisodeEnd::RouteComplete {
+            self.vehicle.stop()?;
+        }
+        let record = EpisodeRecord {
+            task,
+            index,
+            segment,
+            start_m,
+            distance_m: distance,
+            duration_s: steps as f32 * self.policy_step.as_secs_f32(),
+            steps,
+            end: end.label(),
+            disengagement: end.is_disengagement(),
+            noise_scale: 0.0,
+            exploring: false,
+            critic_loss: None,
+            actor_loss: None,
+            optimise_s: None,
+            undone: false,
+        };
+        tracing::info!(
+            "{} {index}.{segment}: {:.1} m in {:.1} s, {}",
+            task.name(),
+            record.distance_m,
+            record.duration_s,
+            record.end
+        );
+        Ok(Driven::Ended(record))
+    }
+
+    /// Handle the commands that arrived during an episode: `Some(Some(end))` ends it (the
+    /// driver took over), `Some(None)` interrupts it (quit), `None` drives on.
+    #[allow(clippy::option_option)]
+    fn poll_during_episode(
+        &mut self,
+        task: EpisodeTask,
+        index: u64,
+    ) -> Result<Option<Option<EpisodeEnd>>> {
+        loop {
+            match self.commands.try_recv() {
+                Ok(Command::Disengage) => {
+                    tracing::info!("operator took over");
+                    return Ok(Some(Some(EpisodeEnd::Disengaged(
+                        DisengageReason::Operator,
+                    ))));
+                }
+                Ok(Command::Quit | Command::Run(Task::Done)) => {
+                    self.vehicle.stop()?;
+                    return Ok(Some(None));
+                }
+                Ok(Command::Run(t)) => self.refuse(format!(
+                    "{} refused: {} episode {index} is running (space takes over)",
+                    t.name(),
+                    task.name()
+                )),
+                Err(TryRecvError::Empty) => return Ok(None),
+                Err(TryRecvError::Disconnected) => return Ok(Some(None)),
+            }
+        }
+    }
+
+    #[allow(dead_code)]
+    fn optimising(&self, p: OptimiseProgress) {
+        self.emit(Event::Optimising(p));
+    }
+}

@@ -1,0 +1,142 @@
+//! Running a run: preparing its folder, logging, vehicle and agent thread, then either
+//! feeding it a task script (headless) or handing it to the console.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use l2d_agent::messages::{Command, EpisodeTask, Event, Task};
+use l2d_agent::policy::ActionScale;
+use l2d_agent::runfolder::RunFolder;
+use l2d_agent::summary::{EpisodeRecord, Summary};
+use l2d_agent::workflow::{self, AgentHandle, AgentSetup};
+
+use crate::cli::RunArgs;
+use crate::config::Config;
+
+/// The run folder for `args`: `--run-dir`, or a new folder under `run.recordings`.
+fn run_dir(cfg: &Config, args: &RunArgs) -> PathBuf {
+    if let Some(d) = &args.run_dir {
+        return d.clone();
+    }
+    let now = humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string();
+    let stamp: String = now
+        .chars()
+        .filter(|c| c.is_ascii_digit() || *c == 'T')
+        .collect();
+    PathBuf::from(&cfg.run.recordings).join(format!("{}-s{}", stamp.replace('T', "-"), cfg.seed))
+}
+
+/// Create the run folder, start logging, build the vehicle and start the agent thread.
+fn start(
+    cfg: &Config,
+    args: &RunArgs,
+    log_layer: Option<crate::logging::BoxedLayer>,
+    realtime_default: f32,
+) -> Result<AgentHandle> {
+    let dir = run_dir(cfg, args);
+    let config_json = serde_json::to_value(cfg)?;
+    let run = RunFolder::create(&dir, &config_json)?;
+    crate::logging::init(&run.log_path(), log_layer, realtime_default == 0.0)?;
+    tracing::info!("run folder {}", dir.display());
+    let vehicle = crate::vehicles::build(cfg)?;
+    workflow::spawn(AgentSetup {
+        config: cfg.agent.clone(),
+        seed: cfg.seed,
+        config_json,
+        vehicle,
+        run,
+        scale: ActionScale {
+            max_setpoint_kmh: cfg.control.max_setpoint_kmh,
+        },
+        policy_step_s: cfg.control.policy_step_s,
+        realtime: cfg.run.realtime.unwrap_or(realtime_default),
+    })
+}
+
+/// Open the console on a run.
+pub fn console(_cfg: Config, _args: &RunArgs) -> Result<ExitCode> {
+    anyhow::bail!("the console is not wired yet")
+}
+
+/// One progress line for an episode.
+fn progress_line(r: &EpisodeRecord) -> String {
+    let name = match r.task {
+        EpisodeTask::Train => format!("train {}", r.index),
+        EpisodeTask::Test => format!("test {}.{}", r.index, r.segment),
+    };
+    let mut line = format!(
+        "{name:<10} {:>7.1} m {:>6.1} s  {:<24}",
+        r.distance_m, r.duration_s, r.end
+    );
+    if r.task == EpisodeTask::Train {
+        line += &format!(" noise {:.2}", r.noise_scale);
+        if r.exploring {
+            line += " (exploring)";
+        }
+    }
+    line
+}
+
+/// Run `tasks` headless, printing one line per episode to stderr.
+pub fn run(cfg: Config, tasks: Vec<Task>, args: &RunArgs) -> Result<ExitCode> {
+    let handle = start(&cfg, args, None, 0.0)?;
+    let mut script = tasks.into_iter();
+    let tty = std::io::stderr().is_terminal();
+    let mut failed = false;
+    let mut finished: Option<Box<Summary>> = None;
+    for event in handle.events.iter() {
+        match event {
+            Event::Idle(_) => {
+                let next = script.next().unwrap_or(Task::Done);
+                handle.commands.send(Command::Run(next)).ok();
+            }
+            Event::EpisodeEnded(r) => eprintln!("{}", progress_line(&r)),
+            Event::Optimising(p) if p.step == p.total => {
+                eprintln!(
+                    "  optimised {} steps in {:.1} s, critic {:.4}, actor {:.4}",
+                    p.total, p.elapsed_s, p.critic_loss, p.actor_loss
+                );
+            }
+            Event::Optimising(p) if tty && p.step % 10 == 0 => {
+                eprint!(
+                    "\r  optimising {}/{} ({:.0} s left)   ",
+                    p.step, p.total, p.eta_s
+                );
+            }
+            Event::Undone { task, index } => eprintln!("undone: {} {index}", task.name()),
+            Event::Refused(why) => eprintln!("refused: {why}"),
+            Event::Error(e) => {
+                eprintln!("error: {e}");
+                failed = true;
+            }
+            Event::Finished(s) => finished = Some(s),
+            _ => {}
+        }
+    }
+    let result = handle
+        .thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?;
+    let summary = result.context("the run failed")?;
+    let t = &summary.table;
+    eprintln!(
+        "done: {} training episodes, {:.1} m, {:.0} s; test {:.1} m, {} disengagements{}",
+        t.train.episodes,
+        t.train.distance_m,
+        t.train.time_s,
+        t.test.distance_m,
+        t.test.disengagements,
+        t.test
+            .meters_per_disengagement
+            .map(|m| format!(", {m:.1} m per disengagement"))
+            .unwrap_or_default()
+    );
+    drop(finished);
+    Ok(if failed {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
+    })
+}

@@ -1,0 +1,14 @@
+//! Building the vehicle a config asks for.
+
+use anyhow::Result;
+use l2d_vehicle::Vehicle;
+
+use crate::config::{Config, VehicleKind};
+
+/// The vehicle of `cfg`: the simulator, or a CAN car.
+pub fn build(cfg: &Config) -> Result<Box<dyn Vehicle>> {
+    match cfg.vehicle.kind {
+        VehicleKind::Sim => anyhow::bail!("the simulator is not wired yet"),
+        VehicleKind::Can => anyhow::bail!("the CAN car is not wired yet"),
+    }
+}
