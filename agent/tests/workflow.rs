@@ -23,7 +23,11 @@ struct Scripted {
 
 impl Scripted {
     fn obs(&self) -> Observation {
-        Observation { image: Image::new(4, 4), speed_kmh: 9.0, steering: 0.0 }
+        Observation {
+            image: Image::new(4, 4),
+            speed_kmh: 9.0,
+            steering: 0.0,
+        }
     }
 }
 
@@ -47,7 +51,13 @@ impl Vehicle for Scripted {
         } else {
             None
         };
-        Ok(Step { obs: self.obs(), reward_m: 0.25, end, applied: action, truth: None })
+        Ok(Step {
+            obs: self.obs(),
+            reward_m: 0.25,
+            end,
+            applied: action,
+            truth: None,
+        })
     }
 
     fn stop(&mut self) -> anyhow::Result<()> {
@@ -55,7 +65,10 @@ impl Vehicle for Scripted {
     }
 
     fn status(&self) -> VehicleStatus {
-        VehicleStatus { description: "scripted".into(), link: None }
+        VehicleStatus {
+            description: "scripted".into(),
+            link: None,
+        }
     }
 }
 
@@ -67,14 +80,23 @@ fn start_paced(name: &str, policy: PolicyKind, realtime: f32) -> (AgentHandle, s
     let dir = std::env::temp_dir().join(format!("l2d-wf-{name}-{}", std::process::id()));
     std::fs::remove_dir_all(&dir).ok();
     let run = RunFolder::create(&dir, &serde_json::json!({"test": name})).unwrap();
-    let config = AgentConfig { policy, ..AgentConfig::default() };
+    let config = AgentConfig {
+        policy,
+        ..AgentConfig::default()
+    };
     let handle = workflow::spawn(AgentSetup {
         config,
         seed: 7,
         config_json: serde_json::json!({}),
-        vehicle: Box::new(Scripted { pos: 0.0, drift: 0.0, route_m: 50.0 }),
+        vehicle: Box::new(Scripted {
+            pos: 0.0,
+            drift: 0.0,
+            route_m: 50.0,
+        }),
         run,
-        scale: ActionScale { max_setpoint_kmh: 10.0 },
+        scale: ActionScale {
+            max_setpoint_kmh: 10.0,
+        },
         policy_step_s: 0.1,
         realtime,
     })
@@ -87,9 +109,15 @@ fn script(handle: AgentHandle, tasks: &[Command]) -> (Vec<Event>, Summary) {
     let mut next = tasks.iter();
     let mut events = Vec::new();
     loop {
-        let e = handle.events.recv_timeout(Duration::from_secs(20)).expect("agent stalled");
+        let e = handle
+            .events
+            .recv_timeout(Duration::from_secs(20))
+            .expect("agent stalled");
         if matches!(e, Event::Idle(_)) {
-            handle.commands.send(*next.next().unwrap_or(&Command::Run(Task::Done))).unwrap();
+            handle
+                .commands
+                .send(*next.next().unwrap_or(&Command::Run(Task::Done)))
+                .unwrap();
         }
         let done = matches!(e, Event::Finished(_));
         events.push(e);
@@ -108,9 +136,19 @@ fn train_undo_train_replays_the_same_episode() {
     let (h, _) = start("undo", PolicyKind::Random);
     let (events, redo) = script(
         h,
-        &[Command::Run(Task::Train), Command::Run(Task::Undo), Command::Run(Task::Train)],
+        &[
+            Command::Run(Task::Train),
+            Command::Run(Task::Undo),
+            Command::Run(Task::Train),
+        ],
     );
-    assert!(events.iter().any(|e| matches!(e, Event::Undone { task: EpisodeTask::Train, index: 0 })));
+    assert!(events.iter().any(|e| matches!(
+        e,
+        Event::Undone {
+            task: EpisodeTask::Train,
+            index: 0
+        }
+    )));
     assert_eq!(redo.episodes.len(), 2);
     assert!(redo.episodes[0].undone && !redo.episodes[1].undone);
     let mut first = redo.episodes[0].clone();
@@ -138,12 +176,30 @@ fn undo_twice_goes_back_two_tasks_and_then_refuses() {
     assert!(s.episodes.iter().all(|e| e.undone));
     let refused: Vec<_> = events
         .iter()
-        .filter_map(|e| if let Event::Refused(w) = e { Some(w.as_str()) } else { None })
+        .filter_map(|e| {
+            if let Event::Refused(w) = e {
+                Some(w.as_str())
+            } else {
+                None
+            }
+        })
         .collect();
-    assert_eq!(refused, ["nothing to undo", "no episode is running: nothing to take over"]);
+    assert_eq!(
+        refused,
+        [
+            "nothing to undo",
+            "no episode is running: nothing to take over"
+        ]
+    );
     let undo_depths: Vec<_> = events
         .iter()
-        .filter_map(|e| if let Event::Idle(s) = e { Some(s.undo_depth) } else { None })
+        .filter_map(|e| {
+            if let Event::Idle(s) = e {
+                Some(s.undo_depth)
+            } else {
+                None
+            }
+        })
         .collect();
     assert_eq!(undo_depths, [0, 1, 2, 1, 0, 0, 0]);
     std::fs::remove_dir_all(dir).ok();
@@ -153,11 +209,20 @@ fn undo_twice_goes_back_two_tasks_and_then_refuses() {
 fn a_test_drive_continues_after_each_disengagement_until_the_route_ends() {
     let (h, dir) = start("test", PolicyKind::Random);
     let (_, s) = script(h, &[Command::Run(Task::Test)]);
-    assert!(s.episodes.len() > 1, "the random policy should disengage on 50 m");
+    assert!(
+        s.episodes.len() > 1,
+        "the random policy should disengage on 50 m"
+    );
     let total: f32 = s.episodes.iter().map(|e| e.distance_m).sum();
-    assert!((total - 50.0).abs() < 0.3, "segments cover the route: {total}");
+    assert!(
+        (total - 50.0).abs() < 0.3,
+        "segments cover the route: {total}"
+    );
     for (k, e) in s.episodes.iter().enumerate() {
-        assert_eq!((e.task, e.index, e.segment), (EpisodeTask::Test, 0, k as u32));
+        assert_eq!(
+            (e.task, e.index, e.segment),
+            (EpisodeTask::Test, 0, k as u32)
+        );
     }
     assert_eq!(s.episodes.last().unwrap().end, "route_complete");
     assert_eq!(s.table.test.disengagements as usize, s.episodes.len() - 1);
@@ -175,7 +240,11 @@ fn the_zero_policy_drives_straight_through() {
     let (h, dir) = start("zero", PolicyKind::Zero);
     let (_, s) = script(h, &[Command::Run(Task::Test), Command::Run(Task::Train)]);
     assert_eq!(s.episodes.len(), 2);
-    assert!(s.episodes.iter().all(|e| e.end == "route_complete" && !e.disengagement));
+    assert!(
+        s.episodes
+            .iter()
+            .all(|e| e.end == "route_complete" && !e.disengagement)
+    );
     assert_eq!(s.table.test.meters_per_disengagement, None);
     std::fs::remove_dir_all(dir).ok();
 }
@@ -187,7 +256,11 @@ fn space_takes_over_and_quit_mid_episode_rolls_the_task_back() {
     let mut ends = Vec::new();
     let mut refused = Vec::new();
     loop {
-        match h.events.recv_timeout(Duration::from_secs(20)).expect("agent stalled") {
+        match h
+            .events
+            .recv_timeout(Duration::from_secs(20))
+            .expect("agent stalled")
+        {
             Event::Idle(_) if sent == 0 => {
                 sent = 1;
                 h.commands.send(Command::Run(Task::Train)).unwrap();
@@ -214,7 +287,11 @@ fn space_takes_over_and_quit_mid_episode_rolls_the_task_back() {
     let s = h.thread.join().unwrap().unwrap();
     assert_eq!(ends, ["disengaged:operator"]);
     assert_eq!(refused.len(), 1);
-    assert!(refused[0].contains("test refused: train episode 0 is running"), "{}", refused[0]);
+    assert!(
+        refused[0].contains("test refused: train episode 0 is running"),
+        "{}",
+        refused[0]
+    );
     // The interrupted second episode is not part of the run.
     assert_eq!(s.episodes.len(), 1);
     assert_eq!(s.table.train.episodes, 1);
