@@ -615,16 +615,21 @@ fn draw_chart(frame: &mut Frame, area: Rect, app: &App) {
         Span::styled("■", Style::new().fg(UNDONE)),
         Span::raw(" ✗ undone "),
     ]);
-    let mut block = Block::bordered()
-        .title(" Reward per episode (m) ".bold())
+    let (bar_w, gap) = (4u16, 1u16);
+    let fit = usize::from((area.width.saturating_sub(2) + gap) / (bar_w + gap)).max(1);
+    let shown = &bars[bars.len().saturating_sub(fit)..];
+    let mut title = " Reward per episode (m) ".to_string();
+    if shown.len() < bars.len() {
+        title.push_str(&format!("· last {} of {} ", shown.len(), bars.len()));
+    }
+    // The scale covers every bar (not only those shown) and at least 10 m, so that a short
+    // first episode does not look like a full one.
+    let max = bars.iter().map(|b| b.metres).fold(10.0f32, f32::max);
+    let block = Block::bordered()
+        .title(title.bold())
+        .title(Line::from(format!(" top {} m ", metres_short(max))).right_aligned())
         .title_bottom(legend.right_aligned());
     let inner = block.inner(area);
-    let (bar_w, gap) = (4u16, 1u16);
-    let fit = usize::from((inner.width + gap) / (bar_w + gap)).max(1);
-    let shown = &bars[bars.len().saturating_sub(fit)..];
-    if shown.len() < bars.len() {
-        block = block.title(format!("· last {} of {} ", shown.len(), bars.len()));
-    }
     if bars.is_empty() {
         frame.render_widget(block, area);
         frame.render_widget(
@@ -633,10 +638,6 @@ fn draw_chart(frame: &mut Frame, area: Rect, app: &App) {
         );
         return;
     }
-    // The scale covers every bar (not only those shown) and at least 10 m, so that a short
-    // first episode does not look like a full one.
-    let max = bars.iter().map(|b| b.metres).fold(10.0f32, f32::max);
-    block = block.title(Line::from(format!(" top {} m ", metres_short(max))).right_aligned());
     let chart_bars: Vec<Bar> = shown
         .iter()
         .map(|b| {
@@ -845,44 +846,62 @@ fn key_style(enabled: bool) -> Style {
     }
 }
 
+/// A menu entry: key, label, enabled, and its own (key, label) styles if any.
+type MenuItem<'a> = (&'a str, &'a str, bool, Option<(Style, Style)>);
+
 fn draw_menu(frame: &mut Frame, area: Rect, app: &App) {
     let idle = !app.phase.is_busy() && !app.finishing && app.phase != Phase::Connecting;
     let can_undo = idle && app.undo_depth() > 0;
     let running = matches!(app.phase, Phase::Running { .. });
-    let mut spans = Vec::new();
-    let mut item = |key: &str, label: &str, enabled: bool| {
-        spans.push(Span::styled(format!(" {key} "), key_style(enabled)));
-        let style = if enabled { Style::new() } else { DIM };
-        spans.push(Span::styled(format!(" {label}  "), style));
-    };
-    item("t", "train", idle);
-    item("e", "test", idle);
-    item("u", "undo", can_undo);
-    item("d", "done", idle);
     let take_over = if running {
-        Style::new().bg(ERROR).fg(Color::White).bold()
+        (
+            Style::new().bg(ERROR).fg(Color::White).bold(),
+            Style::new().fg(ERROR).bold(),
+        )
     } else {
-        key_style(true)
+        (key_style(true), Style::new())
     };
-    spans.push(Span::styled(" space ", take_over));
-    spans.push(Span::styled(
-        " TAKE OVER  ",
-        if running {
-            Style::new().fg(ERROR).bold()
-        } else {
-            Style::new()
-        },
-    ));
-    let mut item = |key: &str, label: &str, enabled: bool| {
-        spans.push(Span::styled(format!(" {key} "), key_style(enabled)));
-        spans.push(Span::raw(format!(" {label}  ")));
+    let mut items: [MenuItem; 7] = [
+        ("t", "train", idle, None),
+        ("e", "test", idle, None),
+        ("u", "undo", can_undo, None),
+        ("d", "done", idle, None),
+        ("space", "TAKE OVER", true, Some(take_over)),
+        ("?", "help", true, None),
+        ("q", "quit", !app.finishing, None),
+    ];
+    let line = |items: &[MenuItem], labels: bool| {
+        let mut spans = Vec::new();
+        for &(key, label, enabled, style) in items {
+            let (key_st, label_st) =
+                style.unwrap_or((key_style(enabled), if enabled { Style::new() } else { DIM }));
+            spans.push(Span::styled(format!(" {key} "), key_st));
+            // On a narrow terminal only the takeover keeps its words.
+            if labels || key == "space" {
+                spans.push(Span::styled(format!(" {label}  "), label_st));
+            } else {
+                spans.push(Span::raw(" "));
+            }
+        }
+        Line::from(spans)
     };
-    item("?", "help", true);
-    item("q", "quit", !app.finishing);
-    frame.render_widget(Line::from(spans), area);
+    let full = line(&items, true);
+    let menu = if full.width() <= usize::from(area.width) {
+        full
+    } else {
+        // Narrow: the takeover and quit first, so they survive the cut.
+        items.rotate_left(4);
+        line(&items, false)
+    };
+    frame.render_widget(menu, area);
 }
 
 fn draw_overlay(frame: &mut Frame, area: Rect, app: &App) {
+    // Popups never cover the status line and the menu (the takeover key stays in sight).
+    let area = Rect {
+        height: area.height.saturating_sub(2),
+        ..area
+    };
     match app.overlay {
         None => {}
         Some(Overlay::Help) => {
@@ -960,4 +979,423 @@ fn popup(area: Rect, width: u16, height: u16) -> Rect {
         Constraint::Length(width.min(area.width)),
         Constraint::Length(height.min(area.height)),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::app::MessageLevel;
+    use crate::keys::{Action, on_key};
+    use crate::testutil::*;
+    use l2d_agent::messages::{Event, Task};
+    use l2d_vehicle::VehicleStatus;
+    use ratatui::buffer::Buffer;
+
+    fn fg_at(buf: &Buffer, (x, y): (u16, u16)) -> Color {
+        buf[(x, y)].fg
+    }
+
+    /// The colour of the bar above a chart label: the value printed at the bar's foot has
+    /// the bar's colour as its background.
+    fn bar_colour_above(buf: &Buffer, label: &str) -> Color {
+        // The chart is the right half of the body.
+        let chart = Rect::new(
+            buf.area.width / 2 - 3,
+            3,
+            buf.area.width / 2 + 3,
+            buf.area.height - 3,
+        );
+        let (x, y) = find_in(buf, label, chart)
+            .unwrap_or_else(|| panic!("no label {label:?}:\n{}", screen(buf)));
+        let x0 = x.saturating_sub(2);
+        (x0..x0 + 6)
+            .map(|x| buf[(x, y - 1)].bg)
+            .find(|bg| *bg != Color::Reset)
+            .unwrap_or_else(|| panic!("no bar above {label:?}:\n{}", screen(buf)))
+    }
+
+    /// An app that has seen a bit of everything: two train episodes (one undone), a test
+    /// drive with two segments, a running episode.
+    fn busy_app() -> App {
+        let mut app = idle_app(0);
+        train_episode(&mut app, 0, 14.0);
+        train_episode(&mut app, 1, 30.0);
+        app.on_event(Event::TaskStarted {
+            task: Task::Undo,
+            index: 0,
+        });
+        app.on_event(Event::Undone {
+            task: EpisodeTask::Train,
+            index: 1,
+        });
+        app.on_event(Event::Idle(status(1)));
+        train_episode(&mut app, 1, 20.0);
+        app.on_event(Event::TaskStarted {
+            task: Task::Test,
+            index: 0,
+        });
+        for (segment, metres) in [(0, 100.0), (1, 150.0)] {
+            app.on_event(Event::EpisodeEnded(record(
+                EpisodeTask::Test,
+                0,
+                segment,
+                metres,
+                if segment == 0 {
+                    "disengaged:left_lane"
+                } else {
+                    "route_complete"
+                },
+            )));
+        }
+        app.on_event(Event::Idle(status(3)));
+        app
+    }
+
+    #[test]
+    fn the_first_screen_shows_the_menu_the_run_and_the_noise_half_life() {
+        let app = idle_app(0);
+        let buf = render(&app, 100, 30);
+        for text in [
+            " t ",
+            "train",
+            " e ",
+            "test",
+            " u ",
+            "undo",
+            " d ",
+            "done",
+            " space ",
+            "TAKE OVER",
+            " ? ",
+            "help",
+            " q ",
+            "quit",
+        ] {
+            must_find(&buf, text);
+        }
+        for text in [
+            "run-42",
+            "vehicle sim",
+            "state vae",
+            "policy learned",
+            "IDLE",
+        ] {
+            must_find(&buf, text);
+        }
+        must_find(&buf, "half-life 12 episodes");
+        must_find(&buf, "scale 0.71");
+        must_find(&buf, "no episodes yet");
+        // Undo has nothing to revert: its key is drawn disabled, train's enabled.
+        let menu_row = buf.area.height - 1;
+        let (ux, _) = rows(&buf)[menu_row as usize]
+            .find(" u ")
+            .map(|b| (b as u16, 0))
+            .unwrap();
+        let (tx, _) = rows(&buf)[menu_row as usize]
+            .find(" t ")
+            .map(|b| (b as u16, 0))
+            .unwrap();
+        assert_eq!(buf[(ux + 1, menu_row)].bg, Color::DarkGray);
+        assert_eq!(buf[(tx + 1, menu_row)].bg, Color::Gray);
+    }
+
+    #[test]
+    fn the_state_is_told_in_words() {
+        let mut app = idle_app(1);
+        assert_eq!(state_words(&app).0, "IDLE");
+        app.on_event(Event::TaskStarted {
+            task: Task::Train,
+            index: 4,
+        });
+        app.on_event(Event::WaitingForReset {
+            task: EpisodeTask::Train,
+            index: 4,
+            segment: 0,
+            start_m: 0.0,
+        });
+        assert_eq!(state_words(&app).0, "WAITING FOR RESET");
+        app.on_event(Event::Telemetry(Box::new(telemetry(EpisodeTask::Train, 4))));
+        must_find(&render(&app, 100, 30), "RUNNING TRAIN EPISODE 4");
+        app.on_event(Event::EpisodeEnded(record(
+            EpisodeTask::Train,
+            4,
+            0,
+            12.0,
+            "disengaged:operator",
+        )));
+        app.on_event(Event::Optimising(progress(120)));
+        let buf = render(&app, 100, 30);
+        must_find(&buf, "OPTIMISING 120/250");
+        must_find(&buf, "step 120/250");
+        must_find(&buf, "critic loss 0.0123");
+        must_find(&buf, "actor loss -1.5000");
+        must_find(&buf, "12 s left");
+        app.on_event(Event::Idle(status(2)));
+        app.on_event(Event::TaskStarted {
+            task: Task::Undo,
+            index: 0,
+        });
+        assert_eq!(state_words(&app).0, "UNDOING");
+        app.on_event(Event::Undone {
+            task: EpisodeTask::Train,
+            index: 4,
+        });
+        app.on_event(Event::Idle(status(1)));
+        must_find(&render(&app, 100, 30), "IDLE · UNDONE TRAIN EPISODE 4");
+        app.on_event(Event::TaskStarted {
+            task: Task::Test,
+            index: 2,
+        });
+        let mut t = telemetry(EpisodeTask::Test, 2);
+        t.segment = 1;
+        app.on_event(Event::Telemetry(Box::new(t)));
+        assert_eq!(state_words(&app).0, "RUNNING TEST DRIVE 2 · SEGMENT 1");
+    }
+
+    #[test]
+    fn the_chart_colours_train_and_test_and_marks_undone_episodes() {
+        let app = busy_app();
+        let buf = render(&app, 100, 30);
+        // Bars: train 0, undone train 1, train 1 (again), test drive 0 (250 m over 2 segments).
+        assert_eq!(bar_colour_above(&buf, " 0 "), TRAIN);
+        assert_eq!(bar_colour_above(&buf, "✗1"), UNDONE);
+        assert_eq!(fg_at(&buf, must_find(&buf, "✗1")), UNDONE, "the label too");
+        assert!(
+            buf[must_find(&buf, "✗1")]
+                .modifier
+                .contains(Modifier::CROSSED_OUT)
+        );
+        assert_eq!(bar_colour_above(&buf, "T0"), TEST);
+        must_find(&buf, "250");
+        must_find(&buf, "undone");
+        let bars = chart_bars(&app);
+        let summary: Vec<_> = bars
+            .iter()
+            .map(|b| (b.task, b.index, b.metres, b.undone))
+            .collect();
+        assert_eq!(
+            summary,
+            [
+                (EpisodeTask::Train, 0, 14.0, false),
+                (EpisodeTask::Train, 1, 30.0, true),
+                (EpisodeTask::Train, 1, 20.0, false),
+                (EpisodeTask::Test, 0, 250.0, false),
+            ]
+        );
+    }
+
+    #[test]
+    fn the_running_episode_grows_its_own_bar() {
+        let mut app = idle_app(0);
+        train_episode(&mut app, 0, 14.0);
+        app.on_event(Event::TaskStarted {
+            task: Task::Train,
+            index: 1,
+        });
+        app.on_event(Event::Telemetry(Box::new(telemetry(EpisodeTask::Train, 1))));
+        let bars = chart_bars(&app);
+        assert_eq!(bars.len(), 2);
+        assert!(bars[1].live && bars[1].metres == 11.8, "{bars:?}");
+    }
+
+    #[test]
+    fn the_totals_follow_the_papers_table() {
+        let app = busy_app();
+        let buf = render(&app, 100, 30);
+        // Training: episodes 0 and 1 (the undone one does not count): 34 m,
+        // 17 s of driving + 2 × 5 s optimising.
+        must_find(&buf, "episodes  2");
+        must_find(&buf, "distance  34.0 m");
+        must_find(&buf, "time      27 s");
+        must_find(&buf, "drive 0");
+        must_find(&buf, "distance        250.0 m");
+        must_find(&buf, "disengagements  1");
+        must_find(&buf, "m/disengagement 250.0 m");
+    }
+
+    #[test]
+    fn live_telemetry_shows_bars_figures_and_the_camera() {
+        let mut app = idle_app(0);
+        app.on_event(Event::TaskStarted {
+            task: Task::Train,
+            index: 0,
+        });
+        app.on_event(Event::Telemetry(Box::new(telemetry(EpisodeTask::Train, 0))));
+        let buf = render(&app, 100, 30);
+        must_find(&buf, "7.5 km/h");
+        must_find(&buf, "8.0 km/h");
+        must_find(&buf, "+0.50 R");
+        must_find(&buf, "-0.25 L");
+        must_find(&buf, "11.8 m");
+        // The camera: half blocks in true colour inside its block.
+        let (cx, cy) = must_find(&buf, "Camera 64×64");
+        let camera_cells = (cy + 1..cy + 8)
+            .flat_map(|y| (cx..cx + 40).map(move |x| (x, y)))
+            .filter(|&p| buf[p].symbol() == "▀" && matches!(buf[p].fg, Color::Rgb(..)))
+            .count();
+        assert!(
+            camera_cells > 50,
+            "{camera_cells} camera cells:\n{}",
+            screen(&buf)
+        );
+    }
+
+    #[test]
+    fn steering_bars_are_centre_zero() {
+        let text = |spans: Vec<Span>| {
+            spans
+                .iter()
+                .map(|s| s.content.to_string())
+                .collect::<String>()
+        };
+        assert_eq!(text(centre_bar(0.0, 11, Color::Cyan)), "─────┼─────");
+        assert_eq!(text(centre_bar(1.0, 11, Color::Cyan)), "─────┼█████");
+        assert_eq!(text(centre_bar(-0.5, 11, Color::Cyan)), "──▐██┼─────");
+        assert_eq!(text(centre_bar(0.3, 11, Color::Cyan)), "─────┼█▌───");
+        assert_eq!(text(centre_bar(f32::NAN, 5, Color::Cyan)), "──┼──");
+        assert_eq!(level_bar(0.5, 4), "██  ");
+        assert_eq!(level_bar(2.0, 3), "███");
+        assert_eq!(level_bar(0.0625, 2), "▏ ");
+    }
+
+    #[test]
+    fn refusals_and_errors_show_in_the_status_line_errors_red() {
+        let mut app = idle_app(0);
+        let action = on_key(&app, crate::testutil::key('u'));
+        app.apply(&action);
+        let buf = render(&app, 100, 30);
+        let at = must_find(&buf, "undo refused: nothing to undo");
+        assert_eq!(fg_at(&buf, at), Color::Yellow);
+        app.on_event(Event::Error("camera frame is 3 s old".into()));
+        let buf = render(&app, 100, 30);
+        let at = must_find(&buf, "error: camera frame is 3 s old");
+        assert_eq!(buf[at].bg, ERROR);
+        must_find(&buf, "STOPPED: ERROR");
+        // The log pane has it too, in red.
+        let at = must_find(&buf, "agent error: camera frame is 3 s old");
+        assert_eq!(fg_at(&buf, at), ERROR);
+        // Errors stay; a refusal fades after a while.
+        app.tick(app.now + crate::app::MESSAGE_TTL * 2);
+        assert_eq!(
+            app.current_message().map(|m| m.level),
+            Some(MessageLevel::Error)
+        );
+        app.apply(&Action::Refuse("x".into()));
+        app.tick(app.now + crate::app::MESSAGE_TTL * 2);
+        assert!(app.current_message().is_none());
+    }
+
+    #[test]
+    fn log_lines_are_coloured_by_level() {
+        let mut app = idle_app(0);
+        app.push_log([
+            crate::LogLine::new(Level::INFO, "00:01 agent: episode ended"),
+            crate::LogLine::new(Level::ERROR, "00:02 vehicle: CAN bus off"),
+        ]);
+        let buf = render(&app, 100, 30);
+        assert_eq!(fg_at(&buf, must_find(&buf, "CAN bus off")), ERROR);
+        assert_eq!(fg_at(&buf, must_find(&buf, "episode ended")), Color::Reset);
+    }
+
+    #[test]
+    fn the_can_panel_appears_for_a_can_car() {
+        let mut app = idle_app(0);
+        assert!(find(&render(&app, 100, 30), "CAN can0").is_none());
+        app.on_event(Event::Vehicle(VehicleStatus {
+            description: "can can0".into(),
+            link: Some(LinkStatus {
+                interface: "can0".into(),
+                rx_frames_per_s: 512.0,
+                tx_frames_per_s: 300.0,
+                decode_errors: 3,
+                engaged: true,
+            }),
+        }));
+        let buf = render(&app, 100, 30);
+        must_find(&buf, "CAN can0");
+        must_find(&buf, "rx 512/s");
+        must_find(&buf, "tx 300/s");
+        must_find(&buf, "decode errors 3");
+        must_find(&buf, "ENGAGED");
+        must_find(&buf, "vehicle can can0");
+    }
+
+    #[test]
+    fn popups_list_every_key_and_ask_before_quitting() {
+        let mut app = idle_app(0);
+        app.apply(&Action::ToggleHelp);
+        let buf = render(&app, 100, 30);
+        for (k, what) in KEYS {
+            must_find(&buf, &format!("{k}  {}", &what[..20.min(what.len())]));
+        }
+        app.apply(&Action::Confirm(Confirm::Quit));
+        let buf = render(&app, 100, 30);
+        must_find(&buf, "Quit?");
+        must_find(&buf, " y ");
+        must_find(&buf, " n ");
+    }
+
+    #[test]
+    fn every_state_renders_at_every_size_without_panicking() {
+        let mut apps = vec![
+            App::new(crate::ConsoleOptions::default()),
+            idle_app(0),
+            busy_app(),
+        ];
+        let mut running = busy_app();
+        running.on_event(Event::TaskStarted {
+            task: Task::Train,
+            index: 2,
+        });
+        running.on_event(Event::Telemetry(Box::new(telemetry(EpisodeTask::Train, 2))));
+        apps.push(running.clone());
+        running.on_event(Event::Optimising(progress(3)));
+        running.on_event(Event::Vehicle(VehicleStatus {
+            description: "can can0".into(),
+            link: Some(LinkStatus::default()),
+        }));
+        apps.push(running.clone());
+        running.apply(&Action::ToggleHelp);
+        apps.push(running.clone());
+        running.apply(&Action::Confirm(Confirm::Done));
+        apps.push(running);
+        let mut many = idle_app(0);
+        for i in 0..60 {
+            train_episode(&mut many, i, 1.0 + i as f32 * 17.0);
+        }
+        apps.push(many);
+        for app in &apps {
+            for (w, h) in [
+                (100, 30),
+                (80, 24),
+                (200, 60),
+                (59, 17),
+                (40, 10),
+                (20, 3),
+                (1, 1),
+            ] {
+                let buf = render(app, w, h);
+                if h >= 3 {
+                    must_find(&buf, "space");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_long_run_shows_the_latest_episodes() {
+        let mut app = idle_app(0);
+        for i in 0..60 {
+            train_episode(&mut app, i, 5.0 + i as f32);
+        }
+        let buf = render(&app, 100, 30);
+        let chart = Rect::new(47, 3, 53, 16);
+        must_find(&buf, "Reward per episode (m) · last 10 of 60");
+        assert!(find_in(&buf, " 59 ", chart).is_some(), "{}", screen(&buf));
+        assert!(find_in(&buf, " 50 ", chart).is_some());
+        assert!(
+            find_in(&buf, " 49 ", chart).is_none(),
+            "older ones scroll out"
+        );
+    }
 }

@@ -204,3 +204,207 @@ fn key_name(key: KeyEvent) -> String {
         other => format!("{other:?}"),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::*;
+    use crossterm::event::KeyEventState;
+    use l2d_agent::messages::{EpisodeTask, Event};
+
+    fn press(app: &mut App, k: KeyEvent) -> Action {
+        let action = on_key(app, k);
+        app.apply(&action);
+        action
+    }
+
+    fn refused(action: &Action, words: &str) -> bool {
+        matches!(action, Action::Refuse(r) if r.contains(words))
+    }
+
+    #[test]
+    fn task_keys_send_their_commands_when_idle() {
+        let app = idle_app(1);
+        assert_eq!(
+            on_key(&app, key('t')),
+            Action::Send(Command::Run(Task::Train))
+        );
+        assert_eq!(
+            on_key(&app, key('e')),
+            Action::Send(Command::Run(Task::Test))
+        );
+        assert_eq!(
+            on_key(&app, key('u')),
+            Action::Send(Command::Run(Task::Undo))
+        );
+        assert_eq!(
+            on_key(&app, key('T')),
+            Action::Send(Command::Run(Task::Train)),
+            "caps lock"
+        );
+        let release = KeyEvent {
+            kind: KeyEventKind::Release,
+            state: KeyEventState::NONE,
+            ..key('t')
+        };
+        assert_eq!(on_key(&app, release), Action::None);
+    }
+
+    #[test]
+    fn task_keys_are_refused_while_an_episode_runs_or_optimises() {
+        let mut app = idle_app(1);
+        app.on_event(Event::TaskStarted {
+            task: Task::Train,
+            index: 3,
+        });
+        app.on_event(Event::Telemetry(Box::new(telemetry(EpisodeTask::Train, 3))));
+        for c in ['t', 'e', 'u', 'd'] {
+            let a = on_key(&app, key(c));
+            assert!(refused(&a, "train episode 3 is running"), "{c}: {a:?}");
+        }
+        app.on_event(Event::Optimising(progress(120)));
+        let a = on_key(&app, key('e'));
+        assert!(refused(&a, "optimising, step 120/250"), "{a:?}");
+        app.on_event(Event::WaitingForReset {
+            task: EpisodeTask::Test,
+            index: 0,
+            segment: 1,
+            start_m: 40.0,
+        });
+        assert!(refused(&on_key(&app, key('t')), "waits for the reset"));
+    }
+
+    #[test]
+    fn undo_is_refused_with_nothing_to_undo() {
+        let app = idle_app(0);
+        assert!(refused(&on_key(&app, key('u')), "nothing to undo"));
+    }
+
+    #[test]
+    fn a_second_request_is_refused_until_the_agent_answers() {
+        let mut app = idle_app(1);
+        assert_eq!(
+            press(&mut app, key('t')),
+            Action::Send(Command::Run(Task::Train))
+        );
+        assert!(refused(&press(&mut app, key('t')), "train was asked for"));
+        // The agent refuses: the console is idle again and says why.
+        app.on_event(Event::Refused("the car is not ready".into()));
+        assert_eq!(app.phase, crate::Phase::Idle);
+        assert!(
+            app.current_message()
+                .unwrap()
+                .text
+                .contains("the car is not ready")
+        );
+        assert_eq!(
+            on_key(&app, key('t')),
+            Action::Send(Command::Run(Task::Train))
+        );
+    }
+
+    #[test]
+    fn quit_asks_for_confirmation_then_sends_quit() {
+        let mut app = idle_app(1);
+        assert_eq!(press(&mut app, key('q')), Action::Confirm(Confirm::Quit));
+        assert_eq!(app.overlay, Some(Overlay::Confirm(Confirm::Quit)));
+        assert!(
+            refused(&press(&mut app, key('t')), "answer y"),
+            "other keys wait"
+        );
+        assert_eq!(press(&mut app, key('n')), Action::CloseOverlay);
+        assert_eq!(app.overlay, None);
+        press(&mut app, key('q'));
+        assert_eq!(press(&mut app, key('y')), Action::Send(Command::Quit));
+        assert!(app.finishing);
+        assert!(refused(&press(&mut app, key('t')), "finishing"));
+        assert!(refused(&press(&mut app, key('q')), "already finishing"));
+    }
+
+    #[test]
+    fn quit_works_while_an_episode_runs_but_done_does_not() {
+        let mut app = idle_app(1);
+        app.on_event(Event::TaskStarted {
+            task: Task::Test,
+            index: 0,
+        });
+        assert!(refused(&press(&mut app, key('d')), "refused"));
+        assert_eq!(press(&mut app, key('q')), Action::Confirm(Confirm::Quit));
+        assert_eq!(press(&mut app, key('y')), Action::Send(Command::Quit));
+    }
+
+    #[test]
+    fn done_asks_for_confirmation_then_sends_done() {
+        let mut app = idle_app(1);
+        assert_eq!(press(&mut app, key('d')), Action::Confirm(Confirm::Done));
+        assert_eq!(
+            press(&mut app, KeyEvent::from(KeyCode::Esc)),
+            Action::CloseOverlay
+        );
+        press(&mut app, key('d'));
+        assert_eq!(
+            press(&mut app, key('Y')),
+            Action::Send(Command::Run(Task::Done))
+        );
+        assert_eq!(app.phase, crate::Phase::Finishing);
+    }
+
+    #[test]
+    fn space_takes_over_in_every_state_and_under_every_popup() {
+        let mut app = idle_app(1);
+        app.on_event(Event::TaskStarted {
+            task: Task::Train,
+            index: 0,
+        });
+        app.on_event(Event::Telemetry(Box::new(telemetry(EpisodeTask::Train, 0))));
+        assert_eq!(press(&mut app, key(' ')), Action::Send(Command::Disengage));
+        press(&mut app, key('?'));
+        assert_eq!(app.overlay, Some(Overlay::Help));
+        assert_eq!(on_key(&app, key(' ')), Action::Send(Command::Disengage));
+        press(&mut app, key('x'));
+        press(&mut app, key('q'));
+        assert_eq!(on_key(&app, key(' ')), Action::Send(Command::Disengage));
+        // Even when the console believes nothing runs: the agent decides.
+        assert_eq!(
+            on_key(&idle_app(0), key(' ')),
+            Action::Send(Command::Disengage)
+        );
+    }
+
+    #[test]
+    fn ctrl_c_quits_at_once_and_a_second_one_leaves() {
+        let mut app = idle_app(1);
+        assert_eq!(press(&mut app, ctrl('c')), Action::Send(Command::Quit));
+        assert_eq!(press(&mut app, ctrl('c')), Action::ForceExit);
+    }
+
+    #[test]
+    fn help_opens_and_any_key_closes_it_without_acting() {
+        let mut app = idle_app(1);
+        assert_eq!(press(&mut app, key('?')), Action::ToggleHelp);
+        assert_eq!(app.overlay, Some(Overlay::Help));
+        assert_eq!(
+            press(&mut app, key('t')),
+            Action::CloseOverlay,
+            "t only closes the help"
+        );
+        assert_eq!(app.overlay, None);
+    }
+
+    #[test]
+    fn unknown_keys_say_so() {
+        let app = idle_app(1);
+        assert!(refused(&on_key(&app, key('x')), "? lists the keys"));
+        assert!(refused(
+            &on_key(&app, KeyEvent::from(KeyCode::Enter)),
+            "Enter does nothing"
+        ));
+    }
+
+    #[test]
+    fn task_keys_wait_for_the_agent_to_start() {
+        let app = App::new(crate::ConsoleOptions::default());
+        assert!(refused(&on_key(&app, key('t')), "not started"));
+        assert_eq!(on_key(&app, key('q')), Action::Confirm(Confirm::Quit));
+    }
+}

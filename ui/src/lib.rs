@@ -15,6 +15,8 @@ pub mod fake;
 pub mod keys;
 pub mod log;
 pub mod run;
+#[cfg(test)]
+mod testutil;
 
 use l2d_agent::summary::Summary;
 

@@ -29,7 +29,9 @@ const EVENTS_PER_TURN: usize = 256;
 /// Where terminal events (keys, resizes) come from.
 pub trait Input {
     /// The next terminal event, waiting at most `timeout`; `None` when there was none.
-    fn next_event(&mut self, timeout: Duration) -> anyhow::Result<Option<TermEvent>>;
+    /// `app` is the state on screen (a scripted input in a test waits for a state before it
+    /// presses its next key; the terminal ignores it).
+    fn next_event(&mut self, app: &App, timeout: Duration) -> anyhow::Result<Option<TermEvent>>;
 }
 
 /// Terminal events from crossterm.
@@ -37,7 +39,7 @@ pub trait Input {
 pub struct CrosstermInput;
 
 impl Input for CrosstermInput {
-    fn next_event(&mut self, timeout: Duration) -> anyhow::Result<Option<TermEvent>> {
+    fn next_event(&mut self, _app: &App, timeout: Duration) -> anyhow::Result<Option<TermEvent>> {
         if event::poll(timeout).context("reading the terminal's keys")? {
             Ok(Some(event::read().context("reading the terminal's keys")?))
         } else {
@@ -132,7 +134,7 @@ where
             dirty = false;
         }
         let timeout = last_draw.map_or(POLL, |t| REDRAW.saturating_sub(t.elapsed()).min(POLL));
-        match input.next_event(timeout)? {
+        match input.next_event(&app, timeout)? {
             Some(TermEvent::Key(key)) => {
                 let action = on_key(&app, key);
                 match &action {
