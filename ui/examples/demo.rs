@@ -1,6 +1,7 @@
 //! The console on a fake agent, to try it in a real terminal:
 //! `cargo run -p l2d-ui --example demo` (add `-- --can` to pretend to be a CAN car,
-//! `-- --fast` for quick episodes). The log pane shows the demo's own tracing lines.
+//! `-- --fast` for quick episodes, `-- --panic` to see the terminal restored when the agent
+//! thread panics at the second train task). The log pane shows the demo's tracing lines.
 
 use l2d_ui::fake::{self, FakeOptions};
 use l2d_ui::{ConsoleExit, ConsoleOptions};
@@ -16,6 +17,10 @@ fn main() -> anyhow::Result<()> {
     };
     if args.iter().any(|a| a == "--fast") {
         opts.pace = 0.2;
+    }
+    if args.iter().any(|a| a == "--panic") {
+        // The agent thread panics at the second train task: the terminal must come back.
+        opts.panic_after = Some(1);
     }
     let (commands, events, agent) = fake::spawn(opts);
     tracing::info!("a fake agent stands in for the learner");

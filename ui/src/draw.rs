@@ -242,7 +242,7 @@ fn draw_left(frame: &mut Frame, area: Rect, app: &App) {
     let link = app.vehicle.link.as_ref();
     let [live, can, camera] = area.layout(&Layout::vertical([
         Constraint::Length(7),
-        Constraint::Length(if link.is_some() { 4 } else { 0 }),
+        Constraint::Length(if link.is_some() { 3 } else { 0 }),
         Constraint::Min(3),
     ]));
     match &app.phase {
@@ -434,34 +434,38 @@ fn draw_optimise(frame: &mut Frame, area: Rect, index: u64, p: &OptimiseProgress
     let block = Block::bordered().title(format!(" Optimising after train episode {index} ").bold());
     let inner = block.inner(area);
     frame.render_widget(block, area);
-    let [gauge, _, losses, time] = inner.layout(&Layout::vertical([
-        Constraint::Length(1),
-        Constraint::Length(1),
-        Constraint::Length(1),
-        Constraint::Length(1),
-    ]));
+    let [steps, gauge, critic, actor, time] =
+        inner.layout(&Layout::vertical([Constraint::Length(1); 5]));
     let ratio = if p.total > 0 {
         f64::from(p.step) / f64::from(p.total)
     } else {
         0.0
     };
+    let ratio = ratio.clamp(0.0, 1.0);
+    frame.render_widget(
+        Line::from(vec![
+            Span::styled("step ", LABEL),
+            Span::styled(format!("{}/{}", p.step, p.total), Style::new().bold()),
+            Span::styled(format!("   {:.0}%", ratio * 100.0), LABEL),
+        ]),
+        steps,
+    );
     frame.render_widget(
         Gauge::default()
-            .ratio(ratio.clamp(0.0, 1.0))
-            .label(format!("step {}/{}", p.step, p.total))
+            .ratio(ratio)
+            .label("")
             .gauge_style(Style::new().fg(Color::LightBlue).bg(Color::DarkGray))
             .use_unicode(true),
         gauge,
     );
-    frame.render_widget(
+    let loss = |name: &str, v: f32| {
         Line::from(vec![
-            Span::styled("critic loss ", LABEL),
-            Span::styled(format!("{:.4}", p.critic_loss), Style::new().bold()),
-            Span::styled("   actor loss ", LABEL),
-            Span::styled(format!("{:.4}", p.actor_loss), Style::new().bold()),
-        ]),
-        losses,
-    );
+            Span::styled(format!("{name:<12}"), LABEL),
+            Span::styled(format!("{v:.4}"), Style::new().bold()),
+        ])
+    };
+    frame.render_widget(loss("critic loss", p.critic_loss), critic);
+    frame.render_widget(loss("actor loss", p.actor_loss), actor);
     frame.render_widget(
         Line::from(vec![
             Span::styled(duration(p.eta_s), Style::new().bold()),
@@ -473,7 +477,20 @@ fn draw_optimise(frame: &mut Frame, area: Rect, index: u64, p: &OptimiseProgress
 }
 
 fn draw_can(frame: &mut Frame, area: Rect, link: &LinkStatus) {
-    let block = Block::bordered().title(format!(" CAN {} ", link.interface).bold());
+    let automation = if link.engaged {
+        Span::styled(
+            " automation ENGAGED ",
+            Style::new().bg(Color::Green).fg(Color::Black).bold(),
+        )
+    } else {
+        Span::styled(
+            " automation off ",
+            Style::new().bg(Color::Yellow).fg(Color::Black),
+        )
+    };
+    let block = Block::bordered()
+        .title(format!(" CAN {} ", link.interface).bold())
+        .title(Line::from(automation).right_aligned());
     let inner = block.inner(area);
     frame.render_widget(block, area);
     let errors = if link.decode_errors > 0 {
@@ -481,35 +498,21 @@ fn draw_can(frame: &mut Frame, area: Rect, link: &LinkStatus) {
     } else {
         LABEL
     };
-    let automation = if link.engaged {
+    let line = Line::from(vec![
+        Span::styled("rx ", LABEL),
         Span::styled(
-            " ENGAGED ",
-            Style::new().bg(Color::Green).fg(Color::Black).bold(),
-        )
-    } else {
+            format!("{:.0}/s", link.rx_frames_per_s),
+            Style::new().bold(),
+        ),
+        Span::styled("   tx ", LABEL),
         Span::styled(
-            " not engaged ",
-            Style::new().bg(Color::Yellow).fg(Color::Black),
-        )
-    };
-    let lines = vec![
-        Line::from(vec![
-            Span::styled("rx ", LABEL),
-            Span::styled(
-                format!("{:.0}/s", link.rx_frames_per_s),
-                Style::new().bold(),
-            ),
-            Span::styled("   tx ", LABEL),
-            Span::styled(
-                format!("{:.0}/s", link.tx_frames_per_s),
-                Style::new().bold(),
-            ),
-            Span::styled("   decode errors ", LABEL),
-            Span::styled(link.decode_errors.to_string(), errors),
-        ]),
-        Line::from(vec![Span::styled("automation ", LABEL), automation]),
-    ];
-    frame.render_widget(Paragraph::new(lines), inner);
+            format!("{:.0}/s", link.tx_frames_per_s),
+            Style::new().bold(),
+        ),
+        Span::styled("   errors ", LABEL),
+        Span::styled(link.decode_errors.to_string(), errors),
+    ]);
+    frame.render_widget(line, inner);
 }
 
 fn draw_camera(frame: &mut Frame, area: Rect, app: &App) {
@@ -736,31 +739,30 @@ fn draw_totals(frame: &mut Frame, area: Rect, app: &App) {
         ],
         None => vec![
             Line::styled("TEST", Style::new().fg(TEST).bold()),
-            Line::styled("no test drive yet: e tests", DIM),
+            Line::styled("none yet (e tests)", DIM),
         ],
     };
     frame.render_widget(Paragraph::new(test_lines), test);
     frame.render_widget(noise_line(app), noise);
 }
 
-/// `noise 0.71  half-life 10 episodes  exploring`.
+/// `NOISE  0.71 · half-life 10 episodes · exploring`.
 fn noise_line(app: &App) -> Line<'static> {
     let mut spans = vec![Span::styled("NOISE  ", Style::new().bold())];
     let scale = app.status.as_ref().map(|s| s.noise_scale);
-    spans.push(Span::styled("scale ", LABEL));
     spans.push(Span::styled(
         scale.map_or("–".into(), |s| format!("{s:.2}")),
         Style::new().bold(),
     ));
     if let Some(info) = &app.info {
-        spans.push(Span::styled("  half-life ", LABEL));
+        spans.push(Span::styled(" · half-life ", LABEL));
         spans.push(Span::styled(
             format!("{} episodes", trim_float(info.noise_half_life)),
             Style::new().bold(),
         ));
     }
     if app.status.as_ref().is_some_and(|s| s.exploring) {
-        spans.push(Span::styled("  exploring", Style::new().fg(Color::Yellow)));
+        spans.push(Span::styled(" · exploring", Style::new().fg(Color::Yellow)));
     }
     Line::from(spans)
 }
@@ -930,7 +932,9 @@ fn draw_overlay(frame: &mut Frame, area: Rect, app: &App) {
                 Paragraph::new(lines).block(
                     Block::bordered()
                         .title(" Keys ".bold())
-                        .title_bottom(Line::from(" any key closes ").right_aligned())
+                        .title_bottom(
+                            Line::from(" any key closes (space still takes over) ").right_aligned(),
+                        )
                         .border_style(Style::new().fg(Color::LightYellow)),
                 ),
                 rect,
@@ -1083,7 +1087,7 @@ mod tests {
             must_find(&buf, text);
         }
         must_find(&buf, "half-life 12 episodes");
-        must_find(&buf, "scale 0.71");
+        must_find(&buf, "NOISE  0.71");
         must_find(&buf, "no episodes yet");
         // Undo has nothing to revert: its key is drawn disabled, train's enabled.
         let menu_row = buf.area.height - 1;
@@ -1126,9 +1130,9 @@ mod tests {
         app.on_event(Event::Optimising(progress(120)));
         let buf = render(&app, 100, 30);
         must_find(&buf, "OPTIMISING 120/250");
-        must_find(&buf, "step 120/250");
+        must_find(&buf, "step 120/250   48%");
         must_find(&buf, "critic loss 0.0123");
-        must_find(&buf, "actor loss -1.5000");
+        must_find(&buf, "actor loss  -1.5000");
         must_find(&buf, "12 s left");
         app.on_event(Event::Idle(status(2)));
         app.on_event(Event::TaskStarted {
@@ -1315,7 +1319,7 @@ mod tests {
         must_find(&buf, "CAN can0");
         must_find(&buf, "rx 512/s");
         must_find(&buf, "tx 300/s");
-        must_find(&buf, "decode errors 3");
+        must_find(&buf, "errors 3");
         must_find(&buf, "ENGAGED");
         must_find(&buf, "vehicle can can0");
     }

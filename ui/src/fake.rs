@@ -27,6 +27,8 @@ pub struct FakeOptions {
     pub optimise_steps: u32,
     /// Longest episode, metres (episodes grow towards it as the fake agent "learns").
     pub max_episode_m: f32,
+    /// Panic after this many training episodes (to try the console's panic handling).
+    pub panic_after: Option<u64>,
 }
 
 impl Default for FakeOptions {
@@ -37,6 +39,7 @@ impl Default for FakeOptions {
             exploration_episodes: 1,
             optimise_steps: 250,
             max_episode_m: 250.0,
+            panic_after: None,
         }
     }
 }
@@ -96,7 +99,7 @@ impl Fake {
         let _ = self.events.send(event);
     }
 
-    fn vehicle(&self) -> VehicleStatus {
+    fn vehicle(&self, engaged: bool) -> VehicleStatus {
         if self.opts.can {
             VehicleStatus {
                 description: "can vcan0".into(),
@@ -105,7 +108,7 @@ impl Fake {
                     rx_frames_per_s: 500.0,
                     tx_frames_per_s: 300.0,
                     decode_errors: 0,
-                    engaged: false,
+                    engaged,
                 }),
             }
         } else {
@@ -140,7 +143,7 @@ impl Fake {
         self.send(Event::Started(RunInfo {
             run_id: "demo-0001".into(),
             run_dir: "recordings/demo-0001".into(),
-            vehicle: self.vehicle(),
+            vehicle: self.vehicle(false),
             state: "pixels".into(),
             policy: "learned".into(),
             noise_half_life: HALF_LIFE,
@@ -153,7 +156,7 @@ impl Fake {
                 Ok(c) => c,
                 Err(RecvTimeoutError::Timeout) => {
                     if self.opts.can {
-                        self.send(Event::Vehicle(self.vehicle()));
+                        self.send(Event::Vehicle(self.vehicle(false)));
                     }
                     continue;
                 }
@@ -213,6 +216,9 @@ impl Fake {
 
     fn train_task(&mut self) {
         let index = self.train;
+        if self.opts.panic_after.is_some_and(|n| index >= n) {
+            panic!("fake agent: panicking on purpose before train episode {index}");
+        }
         self.send(Event::TaskStarted {
             task: Task::Train,
             index,
@@ -319,7 +325,9 @@ impl Fake {
             start_m,
         });
         if self.opts.can {
+            // The safety driver resets the car and engages the automation.
             self.sleep(1.5);
+            self.send(Event::Vehicle(self.vehicle(true)));
         }
         let (mut distance, mut speed, mut t) = (0.0f32, 0.0f32, 0.0f32);
         let mut steering = 0.0f32;
@@ -385,6 +393,9 @@ impl Fake {
             optimise_s: None,
             undone: false,
         };
+        if self.opts.can {
+            self.send(Event::Vehicle(self.vehicle(false)));
+        }
         self.send(Event::EpisodeEnded(rec.clone()));
         if self.quit {
             self.episodes.push(rec);

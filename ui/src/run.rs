@@ -4,14 +4,20 @@
 //! runs on any backend and [`Input`] so that tests drive it with a `TestBackend`.
 
 use std::io::{IsTerminal as _, stdout};
+use std::sync::Once;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, Sender, TryRecvError};
 use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 use crossterm::event::{self, Event as TermEvent};
+use crossterm::execute;
+use crossterm::terminal::{
+    EnterAlternateScreen, LeaveAlternateScreen, disable_raw_mode, enable_raw_mode,
+};
 use l2d_agent::messages::{Command, Event};
 use ratatui::Terminal;
-use ratatui::backend::Backend;
+use ratatui::backend::{Backend, CrosstermBackend};
 
 use crate::app::{App, MessageLevel, Phase};
 use crate::keys::{Action, on_key};
@@ -52,7 +58,8 @@ impl Input for CrosstermInput {
 /// its channel closes. Commands go out on `commands`; events come in on `events`.
 ///
 /// The terminal (raw mode, alternate screen, cursor) is restored when this returns, with a
-/// result or an error, and on a panic (a panic hook restores it before the message prints).
+/// result or an error, and on a panic in any thread (a panic hook restores it before the
+/// message prints, and the console then returns an error).
 /// Keys are described in [`keys`](crate::keys); Ctrl-C quits without confirmation, and a
 /// second Ctrl-C returns [`ConsoleExit::Aborted`] without waiting for the agent.
 pub fn run_console(
@@ -63,10 +70,45 @@ pub fn run_console(
     if !stdout().is_terminal() {
         anyhow::bail!("the console needs a terminal on stdout (headless runs: `l2d run`)");
     }
+    install_panic_hook();
+    PANICKED.store(false, Ordering::SeqCst);
+    enable_raw_mode().context("switching the terminal to raw mode")?;
+    ACTIVE.store(true, Ordering::SeqCst);
     let _restore = RestoreOnDrop;
-    let mut terminal = ratatui::try_init().context("opening the console in this terminal")?;
+    execute!(stdout(), EnterAlternateScreen).context("entering the alternate screen")?;
+    let mut terminal =
+        Terminal::new(CrosstermBackend::new(stdout())).context("opening the console")?;
     terminal.clear().context("clearing the terminal")?;
     run_loop(&mut terminal, &mut CrosstermInput, &commands, &events, opts)
+}
+
+/// Whether the console holds the terminal (raw mode, alternate screen).
+static ACTIVE: AtomicBool = AtomicBool::new(false);
+/// Set by the panic hook when a thread panicked while the console held the terminal.
+static PANICKED: AtomicBool = AtomicBool::new(false);
+
+/// Give the terminal back: cooked mode, main screen, visible cursor (once).
+fn restore_terminal() {
+    if ACTIVE.swap(false, Ordering::SeqCst) {
+        let _ = disable_raw_mode();
+        let _ = execute!(stdout(), LeaveAlternateScreen, crossterm::cursor::Show);
+    }
+}
+
+/// A panic in any thread (the UI's or the agent's) restores the terminal before the panic
+/// message prints, so the message is readable; the run loop then stops with an error.
+fn install_panic_hook() {
+    static HOOK: Once = Once::new();
+    HOOK.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if ACTIVE.load(Ordering::SeqCst) {
+                PANICKED.store(true, Ordering::SeqCst);
+                restore_terminal();
+            }
+            previous(info);
+        }));
+    });
 }
 
 /// Restores the terminal when dropped (normal return, error return, unwinding).
@@ -74,8 +116,7 @@ struct RestoreOnDrop;
 
 impl Drop for RestoreOnDrop {
     fn drop(&mut self) {
-        let _ = ratatui::try_restore();
-        let _ = crossterm::execute!(stdout(), crossterm::cursor::Show);
+        restore_terminal();
     }
 }
 
@@ -96,6 +137,9 @@ where
     let mut last_draw: Option<Instant> = None;
     let mut dirty = true;
     loop {
+        if PANICKED.load(Ordering::SeqCst) {
+            anyhow::bail!("a thread panicked while the console ran (its message is above)");
+        }
         for _ in 0..EVENTS_PER_TURN {
             match events.try_recv() {
                 Ok(event) => {
