@@ -1,5 +1,5 @@
 //! l2d-ui: the operator console, the safety driver's only interface. The app state ([`App`])
-//! is plain data built from the agent's events; drawing ([`draw`]) is a pure function of it;
+//! is plain data built from the agent's events; drawing ([`draw()`]) is a pure function of it;
 //! key handling ([`on_key`]) maps keys to commands; [`run_console`] owns the terminal and
 //! ties them together. It never touches a model or a vehicle: it sends
 //! [`Command`](l2d_agent::messages::Command)s and draws [`Event`](l2d_agent::messages::Event)s.
@@ -7,6 +7,22 @@
 //! The binary calls [`run_console`] with the two channel ends and [`ConsoleOptions`], and adds
 //! [`log_layer`] to its tracing subscriber so the log pane shows the run's log. [`fake`] is a
 //! stand-in agent for the demo (`cargo run -p l2d-ui --example demo`) and the tests.
+//!
+//! ```no_run
+//! use tracing_subscriber::prelude::*;
+//! # fn agent_thread() -> (std::sync::mpsc::Sender<l2d_agent::messages::Command>,
+//! #     std::sync::mpsc::Receiver<l2d_agent::messages::Event>) { unimplemented!() }
+//! let (layer, log) = l2d_ui::log_layer();
+//! tracing_subscriber::registry().with(layer).init(); // plus the run folder's file layer
+//! let (commands, events) = agent_thread(); // the agent's command sender, event receiver
+//! let opts = l2d_ui::ConsoleOptions { log: Some(log), ..Default::default() };
+//! match l2d_ui::run_console(commands, events, opts)? {
+//!     l2d_ui::ConsoleExit::Finished(summary) => println!("{} episodes", summary.episodes.len()),
+//!     l2d_ui::ConsoleExit::Disconnected => eprintln!("the agent stopped without finishing"),
+//!     l2d_ui::ConsoleExit::Aborted => eprintln!("left before the agent finished saving"),
+//! }
+//! # anyhow::Ok(())
+//! ```
 
 pub mod app;
 pub mod camera;
