@@ -336,7 +336,7 @@ impl App {
                 if !matches!(self.phase, Phase::Finishing | Phase::Finished) {
                     self.phase = Phase::Stopped;
                 }
-                self.push_log([LogLine::new(Level::ERROR, format!("agent error: {error}"))]);
+                self.log_own(Level::ERROR, format!("agent error: {error}"));
                 self.post(MessageLevel::Error, format!("error: {error}"));
             }
             Event::Vehicle(status) => self.vehicle = status,
@@ -386,6 +386,14 @@ impl App {
             }
             Action::CloseOverlay => self.overlay = None,
             Action::Confirm(kind) => self.overlay = Some(Overlay::Confirm(*kind)),
+        }
+    }
+
+    /// A log line of the console's own, when no tracing layer feeds the pane (the agent logs
+    /// its refusals and errors through tracing, so with a layer they would show twice).
+    fn log_own(&mut self, level: Level, text: String) {
+        if self.opts.log.is_none() {
+            self.push_log([LogLine::new(level, text)]);
         }
     }
 
