@@ -52,7 +52,11 @@ pub fn draw(frame: &mut Frame, app: &App) {
         draw_overlay(frame, area, app);
         return;
     }
-    let band_h = if area.height >= 26 { 2 } else { 1 };
+    let band_h = match area.height {
+        40.. => 3,
+        26.. => 2,
+        _ => 1,
+    };
     let log_h = (area.height / 5).clamp(3, 14);
     let [header, band, body, log, status, menu] = area.layout(&Layout::vertical([
         Constraint::Length(1),
@@ -230,7 +234,13 @@ fn draw_band(frame: &mut Frame, area: Rect, app: &App) {
     let (words, detail) = state_words(app);
     let style = band_style(app);
     let words = Span::styled(format!("  {words}  "), Style::new().bold());
-    let lines = if area.height >= 2 {
+    let lines = if area.height >= 3 {
+        vec![
+            Line::raw(""),
+            Line::from(words),
+            Line::from(format!("  {detail}")),
+        ]
+    } else if area.height == 2 {
         vec![Line::from(words), Line::from(format!("  {detail}"))]
     } else {
         vec![Line::from(vec![words, Span::raw(detail)])]
