@@ -55,9 +55,48 @@ fn start(
     })
 }
 
-/// Open the console on a run.
-pub fn console(_cfg: Config, _args: &RunArgs) -> Result<ExitCode> {
-    anyhow::bail!("the console is not wired yet")
+/// Open the console on a run; it returns when the driver is done.
+pub fn console(cfg: Config, args: &RunArgs) -> Result<ExitCode> {
+    use tracing_subscriber::Layer;
+    let (layer, log) = l2d_ui::log_layer();
+    let handle = start(&cfg, args, Some(layer.boxed()), 1.0)?;
+    let opts = l2d_ui::ConsoleOptions {
+        title: "l2d".into(),
+        log: Some(log),
+        speed_limit_kmh: cfg.control.speed_limit_kmh,
+    };
+    let exit = l2d_ui::run_console(handle.commands, handle.events, opts)?;
+    match exit {
+        l2d_ui::ConsoleExit::Aborted => {
+            eprintln!("left before the agent finished saving; the last finished task is saved");
+            return Ok(ExitCode::from(130));
+        }
+        l2d_ui::ConsoleExit::Finished(_) | l2d_ui::ConsoleExit::Disconnected => {}
+    }
+    let summary = handle
+        .thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?
+        .context("the run failed")?;
+    eprintln!("{}", done_line(&summary));
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The last line of a run.
+fn done_line(summary: &Summary) -> String {
+    let t = &summary.table;
+    format!(
+        "done: {} training episodes, {:.1} m, {:.0} s; test {:.1} m, {} disengagements{}",
+        t.train.episodes,
+        t.train.distance_m,
+        t.train.time_s,
+        t.test.distance_m,
+        t.test.disengagements,
+        t.test
+            .meters_per_disengagement
+            .map(|m| format!(", {m:.1} m per disengagement"))
+            .unwrap_or_default()
+    )
 }
 
 /// One progress line for an episode.
@@ -85,7 +124,6 @@ pub fn run(cfg: Config, tasks: Vec<Task>, args: &RunArgs) -> Result<ExitCode> {
     let mut script = tasks.into_iter();
     let tty = std::io::stderr().is_terminal();
     let mut failed = false;
-    let mut finished: Option<Box<Summary>> = None;
     for event in handle.events.iter() {
         match event {
             Event::Idle(_) => {
@@ -111,7 +149,6 @@ pub fn run(cfg: Config, tasks: Vec<Task>, args: &RunArgs) -> Result<ExitCode> {
                 eprintln!("error: {e}");
                 failed = true;
             }
-            Event::Finished(s) => finished = Some(s),
             _ => {}
         }
     }
@@ -120,20 +157,7 @@ pub fn run(cfg: Config, tasks: Vec<Task>, args: &RunArgs) -> Result<ExitCode> {
         .join()
         .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?;
     let summary = result.context("the run failed")?;
-    let t = &summary.table;
-    eprintln!(
-        "done: {} training episodes, {:.1} m, {:.0} s; test {:.1} m, {} disengagements{}",
-        t.train.episodes,
-        t.train.distance_m,
-        t.train.time_s,
-        t.test.distance_m,
-        t.test.disengagements,
-        t.test
-            .meters_per_disengagement
-            .map(|m| format!(", {m:.1} m per disengagement"))
-            .unwrap_or_default()
-    );
-    drop(finished);
+    eprintln!("{}", done_line(&summary));
     Ok(if failed {
         ExitCode::FAILURE
     } else {
