@@ -36,7 +36,8 @@ fn start(
     realtime_default: f32,
 ) -> Result<AgentHandle> {
     let dir = run_dir(cfg, args);
-    let config_json = serde_json::to_value(cfg)?;
+    // Through text, so f32 settings read as written (0.4, not 0.4000000059604645).
+    let config_json: serde_json::Value = serde_json::from_str(&serde_json::to_string(cfg)?)?;
     let run = RunFolder::create(&dir, &config_json)?;
     crate::logging::init(&run.log_path(), log_layer, realtime_default == 0.0)?;
     tracing::info!("run folder {}", dir.display());
