@@ -1,38 +1,45 @@
 //! The `l2d` binary: command line, wiring of vehicle, agent and console, headless task
 //! scripts, the benchmarks and the evaluation.
 
+mod cli;
+mod config;
+mod headless;
+mod logging;
+mod script;
 mod sim_cmd;
+mod vehicles;
 
-use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+use clap::Parser;
 use mimalloc::MiMalloc;
 
 #[global_allocator]
 static GLOBAL: MiMalloc = MiMalloc;
 
-/// Learning to drive in a day: DDPG from pixels on a simulator or a drive-by-wire car.
-#[derive(Debug, Parser)]
-#[command(name = "l2d", version)]
-struct Cli {
-    #[command(subcommand)]
-    command: Command,
+/// An error in what the user asked for (exit code 2), as opposed to a failure while doing it
+/// (exit code 1).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct UsageError(pub String);
+
+/// Build a [`UsageError`].
+pub fn usage(msg: impl Into<String>) -> anyhow::Error {
+    UsageError(msg.into()).into()
 }
 
-#[derive(Debug, Subcommand)]
-enum Command {
-    /// The built-in simulator's tools.
-    Sim(sim_cmd::SimArgs),
-    /// Measure speed (policy steps per second of the simulator).
-    Bench(sim_cmd::BenchArgs),
-}
-
-fn main() {
-    let cli = Cli::parse();
-    let result = match &cli.command {
-        Command::Sim(a) => sim_cmd::run_sim(a),
-        Command::Bench(a) => sim_cmd::run_bench(a),
-    };
-    if let Err(e) = result {
-        eprintln!("l2d: {e:#}");
-        std::process::exit(2);
+fn main() -> ExitCode {
+    let cli = cli::Cli::parse();
+    match cli::dispatch(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            let usage = e.downcast_ref::<UsageError>().is_some()
+                || e.chain()
+                    .any(|c| c.downcast_ref::<script::ScriptError>().is_some())
+                || e.chain()
+                    .any(|c| c.downcast_ref::<config::ConfigError>().is_some());
+            eprintln!("error: {e:#}");
+            ExitCode::from(if usage { 2 } else { 1 })
+        }
     }
 }

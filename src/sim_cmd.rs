@@ -5,10 +5,9 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use crate::config::Config;
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use l2d_vehicle::camera::CameraConfig;
-use l2d_vehicle::control::ControlConfig;
 use l2d_vehicle::sim::{Routes, SimConfig, Weather};
 use l2d_vehicle::{EpisodeKind, Image};
 
@@ -78,18 +77,18 @@ pub fn parse_size(s: &str) -> anyhow::Result<(usize, usize)> {
 }
 
 /// Run `l2d sim ...`.
-pub fn run_sim(args: &SimArgs) -> anyhow::Result<()> {
+pub fn run_sim(args: &SimArgs, cfg: &Config) -> anyhow::Result<()> {
     match &args.command {
-        SimCommand::Render(r) => render(r),
+        SimCommand::Render(r) => render(r, cfg),
     }
 }
 
-fn render(args: &RenderArgs) -> anyhow::Result<()> {
+fn render(args: &RenderArgs, cfg: &Config) -> anyhow::Result<()> {
     let weather = match &args.weather {
         Some(w) => Some(w.parse::<Weather>()?),
         None => None,
     };
-    let mut cam = CameraConfig::default();
+    let mut cam = cfg.camera.clone();
     if let Some(size) = &args.size {
         (cam.width, cam.height) = parse_size(size)?;
     }
@@ -103,8 +102,8 @@ fn render(args: &RenderArgs) -> anyhow::Result<()> {
         bail!("invalid --scale {}: expected 1 to 64", args.scale);
     }
     let sim = SimConfig {
-        weather,
-        ..SimConfig::default()
+        weather: weather.or(cfg.sim.weather),
+        ..cfg.sim.clone()
     };
     let mut routes = Routes::new(&sim, args.seed);
     let world = routes.world(
@@ -134,7 +133,7 @@ fn render(args: &RenderArgs) -> anyhow::Result<()> {
 }
 
 /// Run the simulator benchmark of `l2d bench` and print its figure.
-pub fn run_bench(args: &BenchArgs) -> anyhow::Result<()> {
+pub fn run_bench(args: &BenchArgs, cfg: &Config) -> anyhow::Result<()> {
     if let Some(only) = &args.only
         && only != "sim"
     {
@@ -147,10 +146,10 @@ pub fn run_bench(args: &BenchArgs) -> anyhow::Result<()> {
         );
     }
     let r = l2d_vehicle::sim::bench::steps_per_second(
-        &SimConfig::default(),
-        &CameraConfig::default(),
-        &ControlConfig::default(),
-        0,
+        &cfg.sim,
+        &cfg.camera,
+        &cfg.control,
+        cfg.seed,
         Duration::from_secs_f64(args.seconds),
     )
     .context("the simulator benchmark failed")?;
