@@ -137,13 +137,15 @@ pub fn run_bench(args: &BenchArgs, cfg: &Config) -> anyhow::Result<()> {
     if let Some(only) = &args.only
         && only != "sim"
     {
-        bail!("unknown benchmark '{only}' (valid: sim)");
+        return Err(crate::usage(format!(
+            "unknown benchmark '{only}' (valid: sim)"
+        )));
     }
     if !(args.seconds.is_finite() && args.seconds > 0.0) {
-        bail!(
+        return Err(crate::usage(format!(
             "invalid --seconds {}: expected a positive number",
             args.seconds
-        );
+        )));
     }
     let r = l2d_vehicle::sim::bench::steps_per_second(
         &cfg.sim,
