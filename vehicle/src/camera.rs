@@ -14,7 +14,7 @@ pub struct CameraConfig {
     /// Height of the camera above the ground, metres (simulator; on the Twizy's 1.45 m roof).
     pub mount_height_m: f32,
     /// Downward pitch of the optical axis, degrees (simulator). With the default field of view
-    /// the horizon sits about a quarter down a square frame and the lane fills the rest.
+    /// the horizon sits about a third of the way down a square frame and the lane fills the rest.
     pub pitch_deg: f32,
     /// Horizontal field of view, degrees (simulator); the vertical one follows from the frame's
     /// aspect ratio (square pixels).

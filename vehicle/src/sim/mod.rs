@@ -1,7 +1,7 @@
 //! The built-in procedural simulator: roads from a seed ([`road`]), light and weather
 //! ([`weather`]), a ground-plane camera renderer ([`render`]), Twizy dynamics
 //! ([`dynamics`]), the plant with the simulated safety driver ([`World`]), the
-//! [`crate::Vehicle`] built on it ([`SimVehicle`]) and its benchmark ([`bench`]).
+//! [`crate::Vehicle`] built on it ([`SimVehicle`]) and its benchmark ([`mod@bench`]).
 //!
 //! Layers, bottom up: [`World::tick`] takes raw [`Actuators`] (steering target, throttle,
 //! brake) for one controller tick — what a simulated ECU behind CAN drives at 100 Hz.
