@@ -6,6 +6,19 @@
 //! This crate knows nothing of terminals: the console and the headless runner drive it
 //! through messages only.
 
+pub mod batch;
 pub mod conv;
+pub mod learner;
 pub mod messages;
+pub mod nets;
+pub mod noise;
+pub mod optim;
+pub mod replay;
+pub mod slots;
 pub mod summary;
+pub mod sumtree;
+
+pub use learner::{
+    ExplorationPolicy, Learner, LearnerConfig, LearnerSnapshot, Obs, ObsSpec, OptimiseReport,
+    OptimiseStep, SnapshotCost,
+};

@@ -1,0 +1,1038 @@
+//! The learner: DDPG (Lillicrap et al.) as the paper's section III-B sets it up — actor and
+//! critic sharing one encoder, target networks, prioritised replay with new samples drawn
+//! first, Ornstein-Uhlenbeck exploration with a noise half-life — plus the options the
+//! literature recommends for pixels (LayerNorm, DrQ shifts, TD3), each off by default.
+//!
+//! # Who trains the shared encoder
+//! The critic's loss only (as in SAC-AE and DrQ): the actor reads the encoder's features
+//! detached, so the policy gradient never moves the encoder. The features of a batch are
+//! computed once per step, before the critic update, and reused (detached) for the actor
+//! update, as DrQ-v2 does. The target networks have their own copy of the encoder, updated
+//! by the same soft update as the heads.
+//!
+//! # One optimisation step
+//! 1. Draw a batch (never-sampled transitions first, then by priority; see [`crate::replay`])
+//!    and, with `augment_pad` > 0, shift every observation and next observation at random.
+//! 2. TD target `y = r + γ (1 − done) Q'(s', π'(s'))` from the target networks (with TD3:
+//!    the smaller of two target critics, at a target action with clipped Gaussian noise).
+//! 3. Critic loss `mean(w · (Q(s, a) − y)²)` with the importance-sampling weights `w`;
+//!    clip the gradient of encoder + critic(s) to a global norm of `grad_clip`; Adam.
+//! 4. Priorities of the batch from `|Q(s, a) − y|` of the first critic.
+//! 5. Every `policy_delay` steps: actor loss `−mean(Q(s, π(s)))` on the detached features
+//!    and the freshly updated critic; clip the actor's gradient; Adam; soft-update every
+//!    target network by `tau`.
+//!
+//! # Exploration
+//! Training episodes act with `π(s) + scale·x` clamped to [−1, 1], `x` the OU process
+//! (reset to μ at each [`Learner::begin_episode`]) and `scale = 0.5^(episodes / half-life)`.
+//! The first `exploration_episodes` training episodes ignore the actor: `exploration =
+//! ou_noise` acts with `scale·x` alone (the zero policy plus noise), `uniform` with uniform
+//! random actions in [−1, 1]. Test episodes act with `π(s)`.
+//!
+//! # Undo
+//! [`Learner::snapshot`] captures every bit of state (weights, targets, Adam moments and
+//! steps, replay contents and priorities and the never-sampled queue, OU state, every random
+//! generator, counters); [`Learner::restore`] puts it back so that what follows is
+//! bit-identical. The replay part is copy-on-write ([`crate::replay`]): a snapshot costs the
+//! networks (4 copies of the parameters: weights, targets, two Adam moments — about 160 KB
+//! for the paper's network at 3×64×64), about 1 KB of pointer tables, the never-sampled queue
+//! (4 bytes per entry), and then the replay chunks (about 128 KB each) the live buffer writes
+//! while the snapshot is kept: after a training episode and its optimisation, the chunks of
+//! the new frames and nearly all priority chunks (8 bytes per slot). [`LearnerSnapshot::memory`]
+//! measures it.
+//!
+//! # Threads and determinism
+//! Everything random comes from `Pcg64Mcg` streams derived from the seed; Adam, clipping and
+//! the soft update run on the host. candle's CPU matmul splits work over
+//! `RAYON_NUM_THREADS` threads (re-reading the variable on every call when unset): set it
+//! once at start-up, before the first tensor operation.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use anyhow::{Context, Result, bail, ensure};
+use candle_core::{Device, Tensor};
+use rand::{RngExt, SeedableRng};
+use rand_distr::StandardNormal;
+use rand_pcg::Pcg64Mcg;
+use serde::{Deserialize, Serialize};
+
+use crate::batch;
+use crate::nets::{EncoderDef, EncoderKind, HeadDef, TargetGroup, VarGroup};
+use crate::noise::{OuNoise, noise_scale};
+use crate::optim::{Adam, AdamParams, AdamState, clip_grad_norm, grad_norm};
+use crate::replay::{Replay, ReplaySnapshot, SlotSpec, SnapshotMemory};
+
+/// How the pure exploration episodes act.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ExplorationPolicy {
+    /// The OU noise alone (times the noise scale), clamped to [−1, 1].
+    OuNoise,
+    /// Independent uniform random actions in [−1, 1].
+    Uniform,
+}
+
+/// Every hyperparameter of the learner. Defaults are the paper's (section IV-A) where it
+/// gives one; the rest are marked with their source.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LearnerConfig {
+    /// Discount factor γ (paper: 0.9).
+    pub gamma: f32,
+    /// Optimisation steps per call of `optimise`, i.e. after each training episode (paper:
+    /// 250).
+    pub optimise_steps: u32,
+    /// Transitions per optimisation step (paper: 64).
+    pub batch_size: usize,
+    /// Adam learning rate of the actor (not in the paper; Lillicrap et al.: 1e-4).
+    pub actor_lr: f64,
+    /// Adam learning rate of the critic and the shared encoder (Lillicrap et al.: 1e-3).
+    pub critic_lr: f64,
+    /// Adam β₁.
+    pub adam_beta1: f64,
+    /// Adam β₂.
+    pub adam_beta2: f64,
+    /// Adam ε.
+    pub adam_eps: f64,
+    /// Clip each loss's gradient to this global L2 norm, over the parameters that loss
+    /// trains (paper: 0.005); `null` for no clipping.
+    pub grad_clip: Option<f64>,
+    /// Soft target update rate τ: `target ← τ·online + (1 − τ)·target` after each actor
+    /// update (not in the paper; TD3 and Stable-Baselines3: 0.005).
+    pub tau: f64,
+    /// Replay buffer capacity in observation slots (≈ transitions; one extra slot per
+    /// episode). Memory: see `l2d_agent::replay`.
+    pub replay_capacity: usize,
+    /// Priority exponent α: `p = (|δ| + ε)^α` (Schaul et al.: 0.6; 0 is uniform replay).
+    pub per_alpha: f64,
+    /// Importance-sampling exponent β at the start (Schaul et al.: 0.4).
+    pub per_beta: f64,
+    /// Optimisation steps over which β rises linearly to 1 (0: β stays constant).
+    pub per_beta_steps: u64,
+    /// Priority offset ε, so that no transition has zero priority.
+    pub per_eps: f64,
+    /// OU mean reversion θ (paper: 0.6).
+    pub ou_theta: f32,
+    /// OU step standard deviation σ (paper: 0.4), the same for each action dimension.
+    pub ou_sigma: f32,
+    /// OU mean μ.
+    pub ou_mu: f32,
+    /// Training episodes over which the noise scale halves (paper: 250); 0 keeps it at 1.
+    pub noise_half_life: f32,
+    /// Training episodes of pure exploration before optimisation starts (not in the paper
+    /// for pixels; it trains its VAE on 5).
+    pub exploration_episodes: u32,
+    /// How the pure exploration episodes act.
+    pub exploration: ExplorationPolicy,
+    /// Output channels of each conv layer (paper: 16).
+    pub conv_channels: usize,
+    /// Conv layers, 3×3 stride 2 (paper: 4).
+    pub conv_layers: usize,
+    /// Vector observations only: hidden layer sizes of the MLP encoder (empty: the heads
+    /// read the observation itself).
+    pub mlp_encoder: Vec<usize>,
+    /// Hidden units of the actor's and the critic's fully connected layer (paper: 8).
+    pub hidden: usize,
+    /// Bound of the uniform initialisation of the heads' output layers (Lillicrap et al.:
+    /// 3e-3).
+    pub final_init: f32,
+    /// A LayerNorm on the encoder's flattened features (SAC-AE; off in the paper).
+    pub layer_norm: bool,
+    /// DrQ random-shift augmentation: pad observations and next observations by this many
+    /// pixels (replicating the border) and crop back at random (DrQ: 4; 0 = off, the paper).
+    pub augment_pad: usize,
+    /// TD3 (Fujimoto et al.): two critics with the clipped double-Q target and target
+    /// policy smoothing (off in the paper).
+    pub td3: bool,
+    /// TD3 target policy smoothing: standard deviation of the target action noise.
+    pub target_noise: f32,
+    /// TD3 target policy smoothing: the noise is clipped to ± this.
+    pub target_noise_clip: f32,
+    /// Update the actor and the targets every this many critic updates (TD3: 2; DDPG: 1).
+    pub policy_delay: u32,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        Self {
+            gamma: 0.9,
+            optimise_steps: 250,
+            batch_size: 64,
+            actor_lr: 1e-4,
+            critic_lr: 1e-3,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_eps: 1e-8,
+            grad_clip: Some(0.005),
+            tau: 0.005,
+            replay_capacity: 20_000,
+            per_alpha: 0.6,
+            per_beta: 0.4,
+            per_beta_steps: 25_000,
+            per_eps: 1e-6,
+            ou_theta: 0.6,
+            ou_sigma: 0.4,
+            ou_mu: 0.0,
+            noise_half_life: 250.0,
+            exploration_episodes: 1,
+            exploration: ExplorationPolicy::OuNoise,
+            conv_channels: 16,
+            conv_layers: 4,
+            mlp_encoder: vec![],
+            hidden: 8,
+            final_init: 3e-3,
+            layer_norm: false,
+            augment_pad: 0,
+            td3: false,
+            target_noise: 0.2,
+            target_noise_clip: 0.5,
+            policy_delay: 1,
+        }
+    }
+}
+
+/// The shape of observations and actions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ObsSpec {
+    /// The image's channels, height and width (`None`: vector observations only).
+    pub image: Option<(usize, usize, usize)>,
+    /// Scalars per observation (with an image: appended to the flattened features, e.g.
+    /// measured speed and steering, best scaled to about [−1, 1]; without: the observation).
+    pub scalars: usize,
+    /// Action dimensions; actions are in [−1, 1] each.
+    pub action_dim: usize,
+}
+
+/// One observation as the learner reads it.
+#[derive(Clone, Copy, Debug)]
+pub struct Obs<'a> {
+    /// The image, u8 HWC RGB as in `l2d_vehicle::Image::data` (when the spec has one).
+    pub image: Option<&'a [u8]>,
+    /// The scalars.
+    pub scalars: &'a [f32],
+}
+
+/// What one optimisation step did.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OptimiseStep {
+    /// Steps done in this call, this one included.
+    pub step: u32,
+    /// Steps this call will do if not stopped.
+    pub total: u32,
+    /// Transitions in the batch.
+    pub batch: usize,
+    /// Of them, never sampled before.
+    pub fresh: usize,
+    /// Critic loss (importance-weighted mean squared TD error, summed over TD3's critics).
+    pub critic_loss: f32,
+    /// Mean Q(s, a) of the batch (first critic).
+    pub q_mean: f32,
+    /// Mean |TD error| (first critic).
+    pub td_abs_mean: f32,
+    /// Global gradient norm of the critic loss before clipping.
+    pub critic_grad_norm: f32,
+    /// Actor loss `−mean Q(s, π(s))`, if the actor was updated this step.
+    pub actor_loss: Option<f32>,
+    /// The actor's gradient norm before clipping, if updated.
+    pub actor_grad_norm: Option<f32>,
+    /// Mean |pre-tanh output| of the actor on the batch, if updated (saturation watch: far
+    /// above 2 means the policy sits at ±1).
+    pub actor_pre_tanh_abs: Option<f32>,
+}
+
+/// What an `optimise` call did: means over its steps.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct OptimiseReport {
+    /// Steps done.
+    pub steps: u32,
+    /// Whether the progress callback stopped it early.
+    pub stopped_early: bool,
+    /// Mean critic loss.
+    pub critic_loss: f32,
+    /// Mean actor loss over the steps that updated the actor.
+    pub actor_loss: Option<f32>,
+    /// Mean Q(s, a).
+    pub q_mean: f32,
+    /// Mean |TD error|.
+    pub td_abs_mean: f32,
+    /// Mean critic gradient norm before clipping.
+    pub critic_grad_norm: f32,
+    /// Mean |pre-tanh| actor output.
+    pub actor_pre_tanh_abs: Option<f32>,
+    /// Never-sampled transitions drawn.
+    pub fresh: usize,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+struct Counters {
+    train_episodes: u64,
+    optimise_steps: u64,
+    actor_updates: u64,
+}
+
+/// One network's parameter values, flattened, in layout order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct GroupValues {
+    name: String,
+    values: Vec<Vec<f32>>,
+}
+
+/// Everything a [`Learner`] is, to go back to with [`Learner::restore`]. Serialisable for
+/// checkpoints (the replay part through its chunks, without copying them).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LearnerSnapshot {
+    spec: ObsSpec,
+    online: Vec<GroupValues>,
+    targets: Vec<GroupValues>,
+    critic_opt: AdamState,
+    actor_opt: AdamState,
+    replay: ReplaySnapshot,
+    noise: OuNoise,
+    rng_noise: Pcg64Mcg,
+    rng_sample: Pcg64Mcg,
+    rng_aug: Pcg64Mcg,
+    counters: Counters,
+}
+
+/// What a snapshot costs, in bytes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SnapshotCost {
+    /// Network weights, targets and Adam moments (copied into every snapshot).
+    pub networks: usize,
+    /// The replay part.
+    pub replay: SnapshotMemory,
+}
+
+impl SnapshotCost {
+    /// The memory dropping the snapshot would free.
+    pub fn exclusive(&self) -> usize {
+        self.networks + self.replay.fixed + self.replay.exclusive
+    }
+}
+
+impl LearnerSnapshot {
+    /// What this snapshot costs in memory now (the replay part grows while the live buffer
+    /// overwrites chunks the snapshot still holds).
+    pub fn memory(&self) -> SnapshotCost {
+        let floats = |g: &[GroupValues]| -> usize {
+            g.iter()
+                .flat_map(|g| &g.values)
+                .map(Vec::len)
+                .sum::<usize>()
+        };
+        let adam = |s: &AdamState| -> usize { s.m.iter().chain(&s.v).map(Vec::len).sum::<usize>() };
+        let n = floats(&self.online)
+            + floats(&self.targets)
+            + adam(&self.critic_opt)
+            + adam(&self.actor_opt);
+        SnapshotCost {
+            networks: 4 * n,
+            replay: self.replay.memory(),
+        }
+    }
+
+    /// Training episodes counted when the snapshot was taken.
+    pub fn train_episodes(&self) -> u64 {
+        self.counters.train_episodes
+    }
+}
+
+/// A batch ready for the networks.
+struct Batch {
+    slots: Vec<usize>,
+    fresh: usize,
+    img: Option<Tensor>,
+    next_img: Option<Tensor>,
+    s: Tensor,
+    next_s: Tensor,
+    a: Tensor,
+    r: Tensor,
+    gamma_nd: Tensor,
+    w: Tensor,
+}
+
+/// The learner (see the module documentation).
+pub struct Learner {
+    cfg: LearnerConfig,
+    spec: ObsSpec,
+    encoder: EncoderDef,
+    actor_head: HeadDef,
+    critic_head: HeadDef,
+    enc: VarGroup,
+    actor: VarGroup,
+    critics: Vec<VarGroup>,
+    t_enc: TargetGroup,
+    t_actor: TargetGroup,
+    t_critics: Vec<TargetGroup>,
+    critic_opt: Adam,
+    actor_opt: Adam,
+    replay: Replay,
+    noise: OuNoise,
+    rng_noise: Pcg64Mcg,
+    rng_sample: Pcg64Mcg,
+    rng_aug: Pcg64Mcg,
+    counters: Counters,
+}
+
+fn stream(seed: u64, k: u64) -> Pcg64Mcg {
+    Pcg64Mcg::seed_from_u64(seed ^ k.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+}
+
+impl Learner {
+    /// A fresh learner for observations and actions shaped by `spec`, all randomness from
+    /// `seed`.
+    pub fn new(cfg: &LearnerConfig, spec: ObsSpec, seed: u64) -> Result<Self> {
+        let cfg = cfg.clone();
+        ensure!(
+            spec.action_dim > 0,
+            "the learner needs at least one action dimension"
+        );
+        ensure!(cfg.batch_size > 0, "batch_size must be at least 1");
+        ensure!(cfg.hidden > 0, "hidden must be at least 1");
+        ensure!(cfg.policy_delay > 0, "policy_delay must be at least 1");
+        ensure!(
+            (0.0..=1.0).contains(&cfg.tau),
+            "tau must be in [0, 1], not {}",
+            cfg.tau
+        );
+        let kind = match spec.image {
+            Some(chw) => {
+                ensure!(chw.0 > 0, "the image needs at least one channel");
+                EncoderKind::Conv {
+                    chw,
+                    channels: cfg.conv_channels,
+                    layers: cfg.conv_layers,
+                }
+            }
+            None => {
+                ensure!(
+                    spec.scalars > 0,
+                    "vector observations need at least one scalar"
+                );
+                EncoderKind::Mlp {
+                    input: spec.scalars,
+                    hidden: cfg.mlp_encoder.clone(),
+                }
+            }
+        };
+        let encoder = EncoderDef {
+            kind,
+            layer_norm: cfg.layer_norm,
+        };
+        encoder.validate()?;
+        let feat = encoder.out_dim()
+            + if spec.image.is_some() {
+                spec.scalars
+            } else {
+                0
+            };
+        let actor_head = HeadDef {
+            input: feat,
+            hidden: cfg.hidden,
+            output: spec.action_dim,
+            final_init: cfg.final_init,
+        };
+        let critic_head = HeadDef {
+            input: feat + spec.action_dim,
+            hidden: cfg.hidden,
+            output: 1,
+            final_init: cfg.final_init,
+        };
+        let mut rng_init = stream(seed, 0);
+        let enc = VarGroup::init("encoder", encoder.specs(), &mut rng_init)?;
+        let actor = VarGroup::init("actor", actor_head.specs(), &mut rng_init)?;
+        let critics = (0..if cfg.td3 { 2 } else { 1 })
+            .map(|i| VarGroup::init(&format!("critic{i}"), critic_head.specs(), &mut rng_init))
+            .collect::<Result<Vec<_>>>()?;
+        let t_enc = TargetGroup::copy_of(&enc)?;
+        let t_actor = TargetGroup::copy_of(&actor)?;
+        let t_critics = critics
+            .iter()
+            .map(TargetGroup::copy_of)
+            .collect::<Result<_>>()?;
+        let adam = |lr| AdamParams {
+            lr,
+            beta1: cfg.adam_beta1,
+            beta2: cfg.adam_beta2,
+            eps: cfg.adam_eps,
+        };
+        let mut critic_vars = enc.vars.clone();
+        critics
+            .iter()
+            .for_each(|c| critic_vars.extend(c.vars.iter().cloned()));
+        let critic_opt = Adam::new(critic_vars, adam(cfg.critic_lr));
+        let actor_opt = Adam::new(actor.vars.clone(), adam(cfg.actor_lr));
+        let slot = SlotSpec {
+            frame_len: spec.image.map_or(0, |(c, h, w)| c * h * w),
+            scalars: spec.scalars,
+            action_dim: spec.action_dim,
+        };
+        let replay = Replay::new(slot, cfg.replay_capacity, cfg.per_alpha, cfg.per_eps)?;
+        let noise = OuNoise::new(spec.action_dim, cfg.ou_theta, cfg.ou_mu, cfg.ou_sigma);
+        Ok(Self {
+            spec,
+            encoder,
+            actor_head,
+            critic_head,
+            enc,
+            actor,
+            critics,
+            t_enc,
+            t_actor,
+            t_critics,
+            critic_opt,
+            actor_opt,
+            replay,
+            noise,
+            rng_noise: stream(seed, 1),
+            rng_sample: stream(seed, 2),
+            rng_aug: stream(seed, 3),
+            counters: Counters::default(),
+            cfg,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &LearnerConfig {
+        &self.cfg
+    }
+
+    /// The observation and action shapes.
+    pub fn spec(&self) -> ObsSpec {
+        self.spec
+    }
+
+    /// Trainable parameters of the online networks (encoder, actor, critics).
+    pub fn parameter_count(&self) -> usize {
+        self.groups()
+            .flat_map(|g| &g.vars)
+            .map(|v| v.elem_count())
+            .sum()
+    }
+
+    /// Transitions in the replay buffer.
+    pub fn replay_len(&self) -> usize {
+        self.replay.len()
+    }
+
+    /// Transitions in the replay buffer never sampled yet.
+    pub fn replay_fresh(&self) -> usize {
+        self.replay.fresh_len()
+    }
+
+    /// Bytes one replay slot costs (≈ one transition) when the buffer is full.
+    pub fn replay_bytes_per_slot(&self) -> f64 {
+        Replay::bytes_per_slot(self.replay.spec(), self.replay.capacity())
+    }
+
+    /// Training episodes counted by [`Learner::end_training_episode`].
+    pub fn train_episodes(&self) -> u64 {
+        self.counters.train_episodes
+    }
+
+    /// Optimisation steps done in all.
+    pub fn optimise_steps_done(&self) -> u64 {
+        self.counters.optimise_steps
+    }
+
+    /// Whether the next training episode is a pure exploration episode (and no optimisation
+    /// should follow the current one until this turns false).
+    pub fn exploring(&self) -> bool {
+        self.counters.train_episodes < u64::from(self.cfg.exploration_episodes)
+    }
+
+    /// The exploration noise's scale: `0.5^(training episodes / half-life)`.
+    pub fn noise_scale(&self) -> f32 {
+        noise_scale(self.counters.train_episodes, self.cfg.noise_half_life)
+    }
+
+    /// Start an episode: the OU process goes back to μ.
+    pub fn begin_episode(&mut self) {
+        self.noise.reset();
+    }
+
+    /// Count a finished training episode (for the exploration episodes and the half-life).
+    pub fn end_training_episode(&mut self) {
+        self.counters.train_episodes += 1;
+    }
+
+    fn check_obs(&self, obs: &Obs) -> Result<()> {
+        match (self.spec.image, obs.image) {
+            (Some((c, h, w)), Some(img)) => ensure!(
+                img.len() == c * h * w,
+                "the observation image has {} bytes, the learner expects {c}×{h}×{w} = {}",
+                img.len(),
+                c * h * w
+            ),
+            (Some(_), None) => bail!("the learner expects an image in every observation"),
+            (None, Some(_)) => bail!("the learner was built for vector observations, not images"),
+            (None, None) => {}
+        }
+        ensure!(
+            obs.scalars.len() == self.spec.scalars,
+            "the observation has {} scalars, the learner expects {}",
+            obs.scalars.len(),
+            self.spec.scalars
+        );
+        Ok(())
+    }
+
+    /// The action for `obs`, each component in [−1, 1]. With `explore` (training episodes):
+    /// during the exploration episodes the exploration policy alone, afterwards the actor's
+    /// action plus OU noise times [`Learner::noise_scale`], clamped. Without: the actor's
+    /// action. A network gone bad yields NaN, which the vehicle layer treats as a stop.
+    pub fn act(&mut self, obs: &Obs, explore: bool) -> Result<Vec<f32>> {
+        self.check_obs(obs)?;
+        let scale = self.noise_scale();
+        if explore && self.exploring() {
+            return Ok(match self.cfg.exploration {
+                ExplorationPolicy::OuNoise => self
+                    .noise
+                    .step(&mut self.rng_noise)
+                    .iter()
+                    .map(|x| (scale * x).clamp(-1.0, 1.0))
+                    .collect(),
+                ExplorationPolicy::Uniform => (0..self.spec.action_dim)
+                    .map(|_| self.rng_noise.random_range(-1.0f32..=1.0))
+                    .collect(),
+            });
+        }
+        let mut a = self.policy(obs)?;
+        if explore {
+            let x = self.noise.step(&mut self.rng_noise);
+            for (a, x) in a.iter_mut().zip(x) {
+                *a = (*a + scale * x).clamp(-1.0, 1.0);
+            }
+        }
+        Ok(a)
+    }
+
+    /// The actor's noise-free action for `obs`.
+    pub fn policy(&self, obs: &Obs) -> Result<Vec<f32>> {
+        self.check_obs(obs)?;
+        let img = match (self.spec.image, obs.image) {
+            (Some(chw), Some(f)) => Some(batch::images(&[f], chw, 0, &[])?),
+            _ => None,
+        };
+        let s = Tensor::from_slice(obs.scalars, (1, self.spec.scalars), &Device::Cpu)?;
+        let f = self.features(&self.enc.detached(), img.as_ref(), &s)?;
+        let a = self
+            .actor_head
+            .forward(&self.actor.detached(), &f)?
+            .tanh()?;
+        Ok(a.flatten_all()?.to_vec1::<f32>()?)
+    }
+
+    /// Store a transition `obs —action→ next` with its reward; `done` marks a terminal state
+    /// (no bootstrapping from `next`), not a time limit.
+    pub fn remember(
+        &mut self,
+        obs: &Obs,
+        action: &[f32],
+        reward: f32,
+        next: &Obs,
+        done: bool,
+    ) -> Result<()> {
+        self.check_obs(obs)?;
+        self.check_obs(next)?;
+        self.replay.push(
+            (obs.image.unwrap_or(&[]), obs.scalars),
+            action,
+            reward,
+            (next.image.unwrap_or(&[]), next.scalars),
+            done,
+        )
+    }
+
+    /// Run `optimise_steps` optimisation steps (fewer if `progress` returns false after a
+    /// step). Does nothing on an empty buffer.
+    pub fn optimise(
+        &mut self,
+        progress: &mut dyn FnMut(&OptimiseStep) -> bool,
+    ) -> Result<OptimiseReport> {
+        let total = self.cfg.optimise_steps;
+        let mut rep = OptimiseReport::default();
+        if self.replay.is_empty() {
+            return Ok(rep);
+        }
+        let (mut actor_loss, mut pre_tanh, mut actor_n) = (0.0f64, 0.0f64, 0u32);
+        let (mut cl, mut q, mut td, mut gn) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for k in 1..=total {
+            let st = self.optimise_step(k, total)?;
+            rep.steps = k;
+            rep.fresh += st.fresh;
+            cl += f64::from(st.critic_loss);
+            q += f64::from(st.q_mean);
+            td += f64::from(st.td_abs_mean);
+            gn += f64::from(st.critic_grad_norm);
+            if let (Some(l), Some(p)) = (st.actor_loss, st.actor_pre_tanh_abs) {
+                actor_loss += f64::from(l);
+                pre_tanh += f64::from(p);
+                actor_n += 1;
+            }
+            if !progress(&st) {
+                rep.stopped_early = k < total;
+                break;
+            }
+        }
+        let n = f64::from(rep.steps.max(1));
+        rep.critic_loss = (cl / n) as f32;
+        rep.q_mean = (q / n) as f32;
+        rep.td_abs_mean = (td / n) as f32;
+        rep.critic_grad_norm = (gn / n) as f32;
+        if actor_n > 0 {
+            rep.actor_loss = Some((actor_loss / f64::from(actor_n)) as f32);
+            rep.actor_pre_tanh_abs = Some((pre_tanh / f64::from(actor_n)) as f32);
+        }
+        Ok(rep)
+    }
+
+    fn features(
+        &self,
+        enc: &[Tensor],
+        img: Option<&Tensor>,
+        s: &Tensor,
+    ) -> candle_core::Result<Tensor> {
+        match img {
+            Some(img) => {
+                let f = self.encoder.forward(enc, img)?;
+                if self.spec.scalars > 0 {
+                    Tensor::cat(&[&f, s], 1)
+                } else {
+                    Ok(f)
+                }
+            }
+            None => self.encoder.forward(enc, s),
+        }
+    }
+
+    fn beta(&self) -> f64 {
+        let b0 = self.cfg.per_beta;
+        if self.cfg.per_beta_steps == 0 {
+            return b0;
+        }
+        let frac = (self.counters.optimise_steps as f64 / self.cfg.per_beta_steps as f64).min(1.0);
+        b0 + (1.0 - b0) * frac
+    }
+
+    fn make_batch(&mut self) -> Result<Batch> {
+        let beta = self.beta();
+        let sampled = self
+            .replay
+            .sample(self.cfg.batch_size, beta, &mut self.rng_sample)
+            .context("sampling from an empty replay buffer")?;
+        let n = sampled.slots.len();
+        let next: Vec<usize> = sampled
+            .slots
+            .iter()
+            .map(|&s| self.replay.next_slot(s))
+            .collect();
+        let r = &self.replay;
+        let (img, next_img) = match self.spec.image {
+            Some(chw) => {
+                let pad = self.cfg.augment_pad;
+                let sh0 = batch::random_shifts(n, pad, &mut self.rng_aug);
+                let sh1 = batch::random_shifts(n, pad, &mut self.rng_aug);
+                let f0: Vec<&[u8]> = sampled.slots.iter().map(|&s| r.frame(s)).collect();
+                let f1: Vec<&[u8]> = next.iter().map(|&s| r.frame(s)).collect();
+                (
+                    Some(batch::images(&f0, chw, pad, &sh0)?),
+                    Some(batch::images(&f1, chw, pad, &sh1)?),
+                )
+            }
+            None => (None, None),
+        };
+        let ns = self.spec.scalars;
+        let scalars = |slots: &[usize]| -> Vec<f32> {
+            slots
+                .iter()
+                .flat_map(|&s| r.scalars(s).iter().copied())
+                .collect()
+        };
+        let actions: Vec<f32> = sampled
+            .slots
+            .iter()
+            .flat_map(|&s| r.action(s).iter().copied())
+            .collect();
+        let dev = &Device::Cpu;
+        let s = Tensor::from_vec(scalars(&sampled.slots), (n, ns), dev)?;
+        let next_s = Tensor::from_vec(scalars(&next), (n, ns), dev)?;
+        let a = Tensor::from_vec(actions, (n, self.spec.action_dim), dev)?;
+        let rew: Vec<f32> = sampled.slots.iter().map(|&i| r.reward(i)).collect();
+        let g = self.cfg.gamma;
+        let gnd: Vec<f32> = sampled
+            .slots
+            .iter()
+            .map(|&i| if r.done(i) { 0.0 } else { g })
+            .collect();
+        Ok(Batch {
+            fresh: sampled.fresh,
+            img,
+            next_img,
+            s,
+            next_s,
+            a,
+            r: Tensor::from_vec(rew, (n, 1), dev)?,
+            gamma_nd: Tensor::from_vec(gnd, (n, 1), dev)?,
+            w: Tensor::from_vec(sampled.weights, (n, 1), dev)?,
+            slots: sampled.slots,
+        })
+    }
+
+    fn optimise_step(&mut self, step: u32, total: u32) -> Result<OptimiseStep> {
+        let b = self.make_batch()?;
+        let n = b.slots.len();
+        // TD target from the target networks (constant tensors: no graph is recorded).
+        let nf = self.features(&self.t_enc.tensors, b.next_img.as_ref(), &b.next_s)?;
+        let mut na = self
+            .actor_head
+            .forward(&self.t_actor.tensors, &nf)?
+            .tanh()?;
+        if self.cfg.td3 {
+            let (sd, c) = (self.cfg.target_noise, self.cfg.target_noise_clip);
+            let eps: Vec<f32> = (0..n * self.spec.action_dim)
+                .map(|_| (sd * self.rng_aug.sample::<f32, _>(StandardNormal)).clamp(-c, c))
+                .collect();
+            let eps = Tensor::from_vec(eps, na.shape(), &Device::Cpu)?;
+            na = (na + eps)?.clamp(-1f32, 1f32)?;
+        }
+        let nq_in = Tensor::cat(&[&nf, &na], 1)?;
+        let mut nq = self
+            .critic_head
+            .forward(&self.t_critics[0].tensors, &nq_in)?;
+        for t in &self.t_critics[1..] {
+            nq = nq.minimum(&self.critic_head.forward(&t.tensors, &nq_in)?)?;
+        }
+        let y = (nq.mul(&b.gamma_nd)? + &b.r)?.detach();
+
+        // Critic (and encoder) update.
+        let f = self.features(&self.enc.tracked(), b.img.as_ref(), &b.s)?;
+        let q_in = Tensor::cat(&[&f, &b.a], 1)?;
+        let mut loss = None::<Tensor>;
+        let mut td0 = None;
+        for c in &self.critics {
+            let q = self.critic_head.forward(&c.tracked(), &q_in)?;
+            let td = (q - &y)?;
+            let l = td.sqr()?.mul(&b.w)?.mean_all()?;
+            loss = Some(match loss {
+                Some(prev) => (prev + l)?,
+                None => l,
+            });
+            if td0.is_none() {
+                td0 = Some(td);
+            }
+        }
+        let loss = loss.expect("at least one critic");
+        let td0 = td0
+            .expect("at least one critic")
+            .flatten_all()?
+            .to_vec1::<f32>()?;
+        let critic_loss = loss.to_scalar::<f32>()?;
+        let mut grads = loss.backward()?;
+        let critic_grad_norm = match self.cfg.grad_clip {
+            Some(max) => clip_grad_norm(&mut grads, self.critic_opt.vars(), max)?,
+            None => grad_norm(&grads, self.critic_opt.vars())?,
+        };
+        self.critic_opt.step(&grads)?;
+        drop(grads);
+        self.replay.update_priorities(&b.slots, &td0);
+        let q_mean = (y.sum_all()?.to_scalar::<f32>()? + td0.iter().sum::<f32>()) / n as f32;
+        let td_abs_mean = td0.iter().map(|d| d.abs()).sum::<f32>() / n as f32;
+        self.counters.optimise_steps += 1;
+
+        // Actor update on detached features and the updated critic, then the targets.
+        let mut out = OptimiseStep {
+            step,
+            total,
+            batch: n,
+            fresh: b.fresh,
+            critic_loss,
+            q_mean,
+            td_abs_mean,
+            critic_grad_norm: critic_grad_norm as f32,
+            actor_loss: None,
+            actor_grad_norm: None,
+            actor_pre_tanh_abs: None,
+        };
+        if self.counters.optimise_steps % u64::from(self.cfg.policy_delay) == 0 {
+            let fd = f.detach();
+            let pre = self.actor_head.forward(&self.actor.tracked(), &fd)?;
+            let a = pre.tanh()?;
+            let q = self
+                .critic_head
+                .forward(&self.critics[0].detached(), &Tensor::cat(&[&fd, &a], 1)?)?;
+            let loss = q.mean_all()?.neg()?;
+            let mut grads = loss.backward()?;
+            let norm = match self.cfg.grad_clip {
+                Some(max) => clip_grad_norm(&mut grads, self.actor_opt.vars(), max)?,
+                None => grad_norm(&grads, self.actor_opt.vars())?,
+            };
+            self.actor_opt.step(&grads)?;
+            out.actor_loss = Some(loss.to_scalar::<f32>()?);
+            out.actor_grad_norm = Some(norm as f32);
+            out.actor_pre_tanh_abs = Some(pre.abs()?.mean_all()?.to_scalar::<f32>()?);
+            self.counters.actor_updates += 1;
+            let tau = self.cfg.tau as f32;
+            self.t_enc.soft_update(&self.enc, tau)?;
+            self.t_actor.soft_update(&self.actor, tau)?;
+            for (t, c) in self.t_critics.iter_mut().zip(&self.critics) {
+                t.soft_update(c, tau)?;
+            }
+        }
+        Ok(out)
+    }
+
+    fn groups(&self) -> impl Iterator<Item = &VarGroup> {
+        [&self.enc, &self.actor].into_iter().chain(&self.critics)
+    }
+
+    fn targets(&self) -> impl Iterator<Item = &TargetGroup> {
+        [&self.t_enc, &self.t_actor]
+            .into_iter()
+            .chain(&self.t_critics)
+    }
+
+    /// Everything, exactly (see the module documentation for what it costs).
+    pub fn snapshot(&self) -> Result<LearnerSnapshot> {
+        let online = self
+            .groups()
+            .map(|g| {
+                Ok(GroupValues {
+                    name: g.name.clone(),
+                    values: g.values()?,
+                })
+            })
+            .collect::<Result<_>>()?;
+        let targets = self
+            .groups()
+            .zip(self.targets())
+            .map(|(g, t)| GroupValues {
+                name: g.name.clone(),
+                values: t.values.clone(),
+            })
+            .collect();
+        Ok(LearnerSnapshot {
+            spec: self.spec,
+            online,
+            targets,
+            critic_opt: self.critic_opt.state().clone(),
+            actor_opt: self.actor_opt.state().clone(),
+            replay: self.replay.snapshot(),
+            noise: self.noise.clone(),
+            rng_noise: self.rng_noise.clone(),
+            rng_sample: self.rng_sample.clone(),
+            rng_aug: self.rng_aug.clone(),
+            counters: self.counters,
+        })
+    }
+
+    /// Go back to `s`, a snapshot of a learner with the same spec and configuration: what
+    /// follows is bit-identical to what followed the snapshot.
+    pub fn restore(&mut self, s: &LearnerSnapshot) -> Result<()> {
+        ensure!(
+            s.spec == self.spec,
+            "the snapshot is for {:?}, this learner has {:?}",
+            s.spec,
+            self.spec
+        );
+        let fits = |vals: &[GroupValues]| {
+            vals.len() == self.groups().count()
+                && self.groups().zip(vals).all(|(g, v)| {
+                    g.name == v.name
+                        && g.specs.len() == v.values.len()
+                        && g.specs
+                            .iter()
+                            .zip(&v.values)
+                            .all(|(p, x)| p.len() == x.len())
+                })
+        };
+        ensure!(
+            fits(&s.online) && fits(&s.targets),
+            "the snapshot's networks do not fit this learner (another configuration?)"
+        );
+        self.critic_opt.set_state(&s.critic_opt)?;
+        self.actor_opt.set_state(&s.actor_opt)?;
+        self.replay.restore(&s.replay)?;
+        let groups: Vec<VarGroup> = self.groups().cloned().collect();
+        for (g, v) in groups.iter().zip(&s.online) {
+            g.set_values(&v.values)?;
+        }
+        let mut targets: Vec<TargetGroup> = groups
+            .iter()
+            .zip(&s.targets)
+            .map(|(g, v)| TargetGroup::from_values(g, v.values.clone()))
+            .collect::<Result<_>>()?;
+        self.t_critics = targets.split_off(2);
+        self.t_actor = targets.pop().expect("actor target");
+        self.t_enc = targets.pop().expect("encoder target");
+        self.noise = s.noise.clone();
+        self.rng_noise = s.rng_noise.clone();
+        self.rng_sample = s.rng_sample.clone();
+        self.rng_aug = s.rng_aug.clone();
+        self.counters = s.counters;
+        Ok(())
+    }
+
+    fn named_tensors(&self) -> HashMap<String, Tensor> {
+        let mut m = HashMap::new();
+        for (g, t) in self.groups().zip(self.targets()) {
+            for ((p, v), tt) in g.specs.iter().zip(&g.vars).zip(&t.tensors) {
+                m.insert(format!("{}.{}", g.name, p.name), v.as_tensor().detach());
+                m.insert(format!("target.{}.{}", g.name, p.name), tt.clone());
+            }
+        }
+        m
+    }
+
+    /// Write every network (online and target) to `path` as safetensors, named
+    /// `encoder.conv0.weight`, `actor.fc1.bias`, `critic0.fc0.weight`,
+    /// `target.encoder.conv0.weight`, ...
+    pub fn save_weights(&self, path: &Path) -> Result<()> {
+        candle_core::safetensors::save(&self.named_tensors(), path)
+            .with_context(|| format!("writing the network weights to {}", path.display()))
+    }
+
+    /// Read every network from a file written by [`Learner::save_weights`] (optimiser,
+    /// replay and counters are untouched).
+    pub fn load_weights(&mut self, path: &Path) -> Result<()> {
+        let ctx = || format!("reading the network weights from {}", path.display());
+        let mut file = candle_core::safetensors::load(path, &Device::Cpu).with_context(ctx)?;
+        let mut take = |name: String, shape: &[usize]| -> Result<Vec<f32>> {
+            let t = file
+                .remove(&name)
+                .with_context(|| format!("{}: no tensor {name}", path.display()))?;
+            ensure!(
+                t.dims() == shape,
+                "{}: {name} has shape {:?}, this learner needs {shape:?}",
+                path.display(),
+                t.dims()
+            );
+            Ok(t.flatten_all()?.to_vec1::<f32>()?)
+        };
+        let groups: Vec<VarGroup> = self.groups().cloned().collect();
+        let mut online = vec![];
+        let mut targets = vec![];
+        for g in &groups {
+            let mut on = vec![];
+            let mut tv = vec![];
+            for p in &g.specs {
+                on.push(take(format!("{}.{}", g.name, p.name), &p.shape)?);
+                tv.push(take(format!("target.{}.{}", g.name, p.name), &p.shape)?);
+            }
+            online.push(on);
+            targets.push(TargetGroup::from_values(g, tv)?);
+        }
+        for (g, v) in groups.iter().zip(&online) {
+            g.set_values(v)?;
+        }
+        self.t_critics = targets.split_off(2);
+        self.t_actor = targets.pop().expect("actor target");
+        self.t_enc = targets.pop().expect("encoder target");
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+#[path = "learner_tests.rs"]
+mod tests;

@@ -1,0 +1,431 @@
+//! Tests of the learner as a whole: exact undo, determinism, and that it learns.
+
+use super::*;
+
+/// A small image task: a bright column at `pos` on a dark 3×32×32 frame; the action moves
+/// it; the reward is the closeness to the centre; the episode ends at the border.
+struct ToyRoad {
+    pos: f32,
+    steps: u32,
+}
+
+const CHW: (usize, usize, usize) = (3, 32, 32);
+
+impl ToyRoad {
+    fn frame(&self) -> Vec<u8> {
+        let (_, h, w) = CHW;
+        let col = ((self.pos + 1.0) * 0.5 * (w - 1) as f32).round() as usize;
+        let mut f = vec![20u8; h * w * 3];
+        for y in 0..h {
+            for x in col.saturating_sub(1)..(col + 2).min(w) {
+                f[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&[250, 240, 200]);
+            }
+        }
+        f
+    }
+}
+
+fn image_spec() -> ObsSpec {
+    ObsSpec {
+        image: Some(CHW),
+        scalars: 2,
+        action_dim: 2,
+    }
+}
+
+fn small_cfg() -> LearnerConfig {
+    LearnerConfig {
+        optimise_steps: 8,
+        batch_size: 8,
+        replay_capacity: 70,
+        exploration_episodes: 1,
+        noise_half_life: 3.0,
+        ..LearnerConfig::default()
+    }
+}
+
+fn all_options(cfg: LearnerConfig) -> LearnerConfig {
+    LearnerConfig {
+        layer_norm: true,
+        augment_pad: 4,
+        td3: true,
+        policy_delay: 2,
+        ..cfg
+    }
+}
+
+/// One training task: an episode of up to 30 steps with the noisy policy, then (unless
+/// exploring) optimisation. Returns the episode's return.
+fn train_task(l: &mut Learner, start: f32) -> f32 {
+    let mut env = ToyRoad {
+        pos: start,
+        steps: 0,
+    };
+    l.begin_episode();
+    let mut ret = 0.0;
+    loop {
+        let f0 = env.frame();
+        let s0 = [env.pos, env.steps as f32 / 30.0];
+        let o = Obs {
+            image: Some(&f0),
+            scalars: &s0,
+        };
+        let a = l.act(&o, true).unwrap();
+        env.pos += 0.2 * a[0] + 0.05;
+        env.steps += 1;
+        let r = 1.0 - env.pos.abs();
+        ret += r;
+        let done = env.pos.abs() > 1.0;
+        let f1 = env.frame();
+        let s1 = [env.pos.clamp(-1.0, 1.0), env.steps as f32 / 30.0];
+        l.remember(
+            &o,
+            &a,
+            r,
+            &Obs {
+                image: Some(&f1),
+                scalars: &s1,
+            },
+            done,
+        )
+        .unwrap();
+        if done || env.steps == 30 {
+            break;
+        }
+    }
+    l.end_training_episode();
+    if !l.exploring() {
+        let rep = l.optimise(&mut |_| true).unwrap();
+        assert_eq!(rep.steps, l.config().optimise_steps);
+        assert!(rep.critic_loss.is_finite());
+    }
+    ret
+}
+
+fn snapshots_equal(a: &LearnerSnapshot, b: &LearnerSnapshot) -> bool {
+    a == b
+}
+
+#[test]
+fn undo_then_redo_ends_bit_identical_to_doing_it_once() {
+    for cfg in [small_cfg(), all_options(small_cfg())] {
+        let mut l = Learner::new(&cfg, image_spec(), 11).unwrap();
+        train_task(&mut l, 0.1);
+        train_task(&mut l, -0.3);
+        let before = l.snapshot().unwrap();
+        // The buffer of 70 slots wraps during the next two tasks.
+        train_task(&mut l, 0.5);
+        train_task(&mut l, -0.6);
+        let once = l.snapshot().unwrap();
+        let once_policy = l
+            .policy(&Obs {
+                image: Some(&ToyRoad { pos: 0.2, steps: 0 }.frame()),
+                scalars: &[0.2, 0.0],
+            })
+            .unwrap();
+        l.restore(&before).unwrap();
+        assert!(
+            snapshots_equal(&l.snapshot().unwrap(), &before),
+            "restore is not exact"
+        );
+        train_task(&mut l, 0.5);
+        train_task(&mut l, -0.6);
+        let redo = l.snapshot().unwrap();
+        assert!(
+            snapshots_equal(&once, &redo),
+            "redo differs (td3 {})",
+            cfg.td3
+        );
+        let redo_policy = l
+            .policy(&Obs {
+                image: Some(&ToyRoad { pos: 0.2, steps: 0 }.frame()),
+                scalars: &[0.2, 0.0],
+            })
+            .unwrap();
+        assert_eq!(once_policy, redo_policy);
+        // And the snapshot itself was not disturbed by the writes after it.
+        l.restore(&before).unwrap();
+        assert!(snapshots_equal(&l.snapshot().unwrap(), &before));
+        assert_ne!(before, once);
+    }
+}
+
+#[test]
+fn undo_goes_back_two_tasks_and_undoes_a_test_drive_too() {
+    let cfg = small_cfg();
+    let mut l = Learner::new(&cfg, image_spec(), 5).unwrap();
+    train_task(&mut l, 0.0);
+    let s0 = l.snapshot().unwrap();
+    train_task(&mut l, 0.3);
+    let s1 = l.snapshot().unwrap();
+    train_task(&mut l, -0.3);
+    l.restore(&s1).unwrap();
+    l.restore(&s0).unwrap();
+    assert_eq!(l.snapshot().unwrap(), s0);
+    assert_eq!(l.train_episodes(), 1);
+}
+
+#[test]
+fn same_seed_same_bits_other_seed_other_bits() {
+    let run = |seed| {
+        let mut l = Learner::new(&all_options(small_cfg()), image_spec(), seed).unwrap();
+        for k in 0..3 {
+            train_task(&mut l, 0.2 * k as f32 - 0.2);
+        }
+        l.snapshot().unwrap()
+    };
+    let a = run(3);
+    assert_eq!(a, run(3));
+    assert_ne!(a, run(4));
+}
+
+#[test]
+fn snapshots_are_cheap_while_the_buffer_is_shared() {
+    let cfg = LearnerConfig {
+        replay_capacity: 2000,
+        ..small_cfg()
+    };
+    let mut l = Learner::new(&cfg, image_spec(), 2).unwrap();
+    for k in 0..6 {
+        train_task(&mut l, 0.1 * k as f32);
+    }
+    let snap = l.snapshot().unwrap();
+    let m = snap.memory();
+    let frame = 3 * 32 * 32;
+    assert!(m.replay.reachable >= l.replay_len() * frame, "{m:?}");
+    // Nothing is copied until the live buffer writes.
+    assert_eq!(m.replay.exclusive, 0, "{m:?}");
+    assert!(m.replay.fixed < 2048, "{m:?}");
+    assert_eq!(m.networks, 4 * 4 * l.parameter_count(), "{m:?}");
+    train_task(&mut l, 0.0);
+    let m = snap.memory();
+    // Now the snapshot alone holds the chunks written since: some, not the whole buffer.
+    assert!(
+        m.replay.exclusive > 0 && m.replay.exclusive < m.replay.reachable,
+        "{m:?}"
+    );
+}
+
+#[test]
+fn exploration_episodes_and_the_half_life() {
+    let cfg = LearnerConfig {
+        exploration_episodes: 2,
+        noise_half_life: 4.0,
+        ..small_cfg()
+    };
+    let mut l = Learner::new(&cfg, image_spec(), 0).unwrap();
+    assert!(l.exploring() && l.noise_scale() == 1.0);
+    l.end_training_episode();
+    assert!(l.exploring());
+    l.end_training_episode();
+    assert!(!l.exploring());
+    l.end_training_episode();
+    l.end_training_episode();
+    assert!((l.noise_scale() - 0.5).abs() < 1e-7);
+    // Test episodes act without noise: the same action every time.
+    let f = ToyRoad { pos: 0.0, steps: 0 }.frame();
+    let o = Obs {
+        image: Some(&f),
+        scalars: &[0.0, 0.0],
+    };
+    let a = l.act(&o, false).unwrap();
+    assert_eq!(a, l.act(&o, false).unwrap());
+    assert_eq!(a, l.policy(&o).unwrap());
+    assert_ne!(a, l.act(&o, true).unwrap());
+}
+
+#[test]
+fn wrong_observations_are_refused_with_a_reason() {
+    let mut l = Learner::new(&small_cfg(), image_spec(), 0).unwrap();
+    let e = l
+        .act(
+            &Obs {
+                image: Some(&[0u8; 10]),
+                scalars: &[0.0, 0.0],
+            },
+            true,
+        )
+        .unwrap_err();
+    assert!(e.to_string().contains("3×32×32"), "{e}");
+    let f = ToyRoad { pos: 0.0, steps: 0 }.frame();
+    let e = l
+        .act(
+            &Obs {
+                image: Some(&f),
+                scalars: &[0.0],
+            },
+            true,
+        )
+        .unwrap_err();
+    assert!(e.to_string().contains("scalars"), "{e}");
+    let tiny = ObsSpec {
+        image: Some((3, 16, 16)),
+        scalars: 2,
+        action_dim: 2,
+    };
+    assert!(Learner::new(&small_cfg(), tiny, 0).is_err());
+}
+
+#[test]
+fn weights_round_trip_through_safetensors() {
+    let dir = std::env::temp_dir().join(format!("l2d-learner-weights-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("model.safetensors");
+    let mut a = Learner::new(&small_cfg(), image_spec(), 1).unwrap();
+    train_task(&mut a, 0.0);
+    train_task(&mut a, 0.2);
+    a.save_weights(&path).unwrap();
+    let mut b = Learner::new(&small_cfg(), image_spec(), 2).unwrap();
+    let f = ToyRoad { pos: 0.4, steps: 0 }.frame();
+    let o = Obs {
+        image: Some(&f),
+        scalars: &[0.4, 0.0],
+    };
+    assert_ne!(a.policy(&o).unwrap(), b.policy(&o).unwrap());
+    b.load_weights(&path).unwrap();
+    assert_eq!(a.policy(&o).unwrap(), b.policy(&o).unwrap());
+    let sa = a.snapshot().unwrap();
+    let sb = b.snapshot().unwrap();
+    assert_eq!(
+        (sa.online.clone(), sa.targets.clone()),
+        (sb.online.clone(), sb.targets.clone())
+    );
+    let other = Learner::new(
+        &LearnerConfig {
+            hidden: 9,
+            ..small_cfg()
+        },
+        image_spec(),
+        0,
+    );
+    let e = other.unwrap().load_weights(&path).unwrap_err();
+    assert!(format!("{e:#}").contains("model.safetensors"), "{e:#}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn config_reads_partial_json_and_refuses_unknown_fields() {
+    let c: LearnerConfig = serde_json::from_str(r#"{"gamma": 0.99, "td3": true}"#).unwrap();
+    assert_eq!(
+        (c.gamma, c.td3, c.batch_size, c.grad_clip),
+        (0.99, true, 64, Some(0.005))
+    );
+    assert!(serde_json::from_str::<LearnerConfig>(r#"{"gama": 0.99}"#).is_err());
+    let d = LearnerConfig::default();
+    let back: LearnerConfig = serde_json::from_str(&serde_json::to_string(&d).unwrap()).unwrap();
+    assert_eq!(back, d);
+}
+
+/// A one-step task on vector observations: reward −(a − target(s))², always terminal. The
+/// actor must learn to output the target: this catches a wrong sign or a broken gradient
+/// path from the critic to the actor.
+#[test]
+fn the_actor_learns_a_one_step_task() {
+    let cfg = LearnerConfig {
+        optimise_steps: 1000,
+        batch_size: 64,
+        actor_lr: 3e-3,
+        critic_lr: 3e-3,
+        grad_clip: None,
+        mlp_encoder: vec![32],
+        hidden: 32,
+        exploration: ExplorationPolicy::Uniform,
+        ..LearnerConfig::default()
+    };
+    let spec = ObsSpec {
+        image: None,
+        scalars: 1,
+        action_dim: 1,
+    };
+    let mut l = Learner::new(&cfg, spec, 7).unwrap();
+    let target = |s: f32| 0.6 * s;
+    let mut rng = stream(99, 0);
+    for _ in 0..300 {
+        let s = [rng.random_range(-1.0f32..=1.0)];
+        let a = l
+            .act(
+                &Obs {
+                    image: None,
+                    scalars: &s,
+                },
+                true,
+            )
+            .unwrap();
+        let r = -(a[0] - target(s[0])).powi(2);
+        l.remember(
+            &Obs {
+                image: None,
+                scalars: &s,
+            },
+            &a,
+            r,
+            &Obs {
+                image: None,
+                scalars: &s,
+            },
+            true,
+        )
+        .unwrap();
+    }
+    l.end_training_episode();
+    l.optimise(&mut |_| true).unwrap();
+    for s in [-0.8f32, -0.3, 0.0, 0.5, 0.9] {
+        let a = l
+            .policy(&Obs {
+                image: None,
+                scalars: &[s],
+            })
+            .unwrap()[0];
+        assert!(
+            (a - target(s)).abs() < 0.15,
+            "s {s}: action {a}, target {}",
+            target(s)
+        );
+    }
+}
+
+/// The same from pixels: the best action is the sign of the bright column's side. Checks
+/// that the critic trains the conv encoder and the actor reads its features.
+#[test]
+fn the_actor_learns_a_one_step_task_from_pixels() {
+    let cfg = LearnerConfig {
+        optimise_steps: 300,
+        batch_size: 32,
+        actor_lr: 3e-3,
+        critic_lr: 3e-3,
+        grad_clip: None,
+        hidden: 16,
+        exploration: ExplorationPolicy::Uniform,
+        ..LearnerConfig::default()
+    };
+    let spec = ObsSpec {
+        image: Some(CHW),
+        scalars: 0,
+        action_dim: 1,
+    };
+    let mut l = Learner::new(&cfg, spec, 3).unwrap();
+    let mut rng = stream(98, 0);
+    for _ in 0..300 {
+        let pos = rng.random_range(-0.9f32..=0.9);
+        let f = ToyRoad { pos, steps: 0 }.frame();
+        let o = Obs {
+            image: Some(&f),
+            scalars: &[],
+        };
+        let a = l.act(&o, true).unwrap();
+        let r = -(a[0] - pos.signum() * 0.5).powi(2);
+        l.remember(&o, &a, r, &o, true).unwrap();
+    }
+    l.end_training_episode();
+    l.optimise(&mut |_| true).unwrap();
+    for pos in [-0.8f32, -0.5, 0.5, 0.8] {
+        let f = ToyRoad { pos, steps: 0 }.frame();
+        let a = l
+            .policy(&Obs {
+                image: Some(&f),
+                scalars: &[],
+            })
+            .unwrap()[0];
+        assert!(a * pos.signum() > 0.2, "column at {pos}: action {a}");
+    }
+}
