@@ -855,7 +855,7 @@ impl Learner {
             actor_grad_norm: None,
             actor_pre_tanh_abs: None,
         };
-        if self.counters.optimise_steps % u64::from(self.cfg.policy_delay) == 0 {
+        if self.counters.optimise_steps.is_multiple_of(u64::from(self.cfg.policy_delay)) {
             let fd = f.detach();
             let pre = self.actor_head.forward(&self.actor.tracked(), &fd)?;
             let a = pre.tanh()?;

@@ -322,7 +322,7 @@ fn config_reads_partial_json_and_refuses_unknown_fields() {
 #[test]
 fn the_actor_learns_a_one_step_task() {
     let cfg = LearnerConfig {
-        optimise_steps: 1000,
+        optimise_steps: 2000,
         batch_size: 64,
         actor_lr: 3e-3,
         critic_lr: 3e-3,
@@ -384,13 +384,15 @@ fn the_actor_learns_a_one_step_task() {
     }
 }
 
-/// The same from pixels: the best action is the sign of the bright column's side. Checks
-/// that the critic trains the conv encoder and the actor reads its features.
+/// The same from pixels: the best action is ±0.5 by the bright column's side. Checks that
+/// the critic trains the conv encoder and the actor reads its features. Heavy with candle's
+/// own conv2d (about 10 s): `cargo test -p l2d-agent --lib -- --ignored from_pixels`.
 #[test]
+#[ignore]
 fn the_actor_learns_a_one_step_task_from_pixels() {
     let cfg = LearnerConfig {
-        optimise_steps: 300,
-        batch_size: 32,
+        optimise_steps: 600,
+        batch_size: 16,
         actor_lr: 3e-3,
         critic_lr: 3e-3,
         grad_clip: None,

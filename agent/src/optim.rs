@@ -210,7 +210,7 @@ mod tests {
             eps: 1e-8,
         };
         let mut opt = Adam::new(vec![a.clone()], params);
-        let g = store(&[a.clone()], &[&[2.0, -0.5, 0.0]]);
+        let g = store(std::slice::from_ref(&a), &[&[2.0, -0.5, 0.0]]);
         opt.step(&g).unwrap();
         let p = a.as_tensor().to_vec1::<f32>().unwrap();
         // Bias-corrected first step: update = lr * g / (|g| + eps) = ±lr.
@@ -232,15 +232,15 @@ mod tests {
         let a = Var::from_slice(&[0.3f32, -0.7], 2, &Device::Cpu).unwrap();
         let mut opt = Adam::new(vec![a.clone()], params);
         for k in 0..3 {
-            opt.step(&store(&[a.clone()], &[&[k as f32, 1.0]])).unwrap();
+            opt.step(&store(std::slice::from_ref(&a), &[&[k as f32, 1.0]])).unwrap();
         }
         let (saved_p, saved_s) = (a.as_tensor().to_vec1::<f32>().unwrap(), opt.state().clone());
-        opt.step(&store(&[a.clone()], &[&[0.25, -2.0]])).unwrap();
+        opt.step(&store(std::slice::from_ref(&a), &[&[0.25, -2.0]])).unwrap();
         let once = a.as_tensor().to_vec1::<f32>().unwrap();
         a.set(&Tensor::from_slice(&saved_p, 2, &Device::Cpu).unwrap())
             .unwrap();
         opt.set_state(&saved_s).unwrap();
-        opt.step(&store(&[a.clone()], &[&[0.25, -2.0]])).unwrap();
+        opt.step(&store(std::slice::from_ref(&a), &[&[0.25, -2.0]])).unwrap();
         assert_eq!(a.as_tensor().to_vec1::<f32>().unwrap(), once);
     }
 }

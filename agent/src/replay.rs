@@ -469,7 +469,7 @@ mod tests {
             for &s in &b.slots {
                 *seen.entry(s).or_default() += 1;
             }
-            r.update_priorities(&b.slots, &vec![1.0; 16]);
+            r.update_priorities(&b.slots, &[1.0; 16]);
         }
         // A new episode arrives mid-way: its transitions jump ahead of every re-draw.
         episode(&mut r, 500, 30);
