@@ -33,13 +33,19 @@
 //! [`Learner::snapshot`] captures every bit of state (weights, targets, Adam moments and
 //! steps, replay contents and priorities and the never-sampled queue, OU state, every random
 //! generator, counters); [`Learner::restore`] puts it back so that what follows is
-//! bit-identical. The replay part is copy-on-write ([`crate::replay`]): a snapshot costs the
-//! networks (4 copies of the parameters: weights, targets, two Adam moments — about 160 KB
-//! for the paper's network at 3×64×64), about 1 KB of pointer tables, the never-sampled queue
-//! (4 bytes per entry), and then the replay chunks (about 128 KB each) the live buffer writes
-//! while the snapshot is kept: after a training episode and its optimisation, the chunks of
-//! the new frames and nearly all priority chunks (8 bytes per slot). [`LearnerSnapshot::memory`]
-//! measures it.
+//! bit-identical. The replay part is copy-on-write ([`crate::replay`]), so a snapshot does
+//! not copy the buffer. It costs:
+//! - the networks, copied: weights, targets and both Adam moments, 16 bytes per parameter
+//!   (156,848 bytes for the paper's network at 3×64×64, 9,803 parameters);
+//! - the replay's pointer tables, counters and never-sampled queue (16 KB at the default
+//!   capacity, plus 4 bytes per never-sampled transition);
+//! - then, while the snapshot is kept, the replay chunks (≤ 128 KB each) the live buffer
+//!   rewrites: after one training episode and its optimisation about 0.6 MB (the partly
+//!   filled chunks of frames, scalars, actions, rewards, flags, and the priorities), and once
+//!   the ring wraps, the overwritten frames as well (one slot, 12.3 KB at 3×64×64, per
+//!   transition stored). Measured by `cargo run --release -p l2d-agent --example
+//!   learner_figures`: 0.17 MB right after the snapshot, 0.79 MB after one more 500-step
+//!   episode and 250 optimisation steps. [`LearnerSnapshot::memory`] reports it live.
 //!
 //! # Threads and determinism
 //! Everything random comes from `Pcg64Mcg` streams derived from the seed; Adam, clipping and
@@ -855,7 +861,11 @@ impl Learner {
             actor_grad_norm: None,
             actor_pre_tanh_abs: None,
         };
-        if self.counters.optimise_steps.is_multiple_of(u64::from(self.cfg.policy_delay)) {
+        if self
+            .counters
+            .optimise_steps
+            .is_multiple_of(u64::from(self.cfg.policy_delay))
+        {
             let fd = f.detach();
             let pre = self.actor_head.forward(&self.actor.tracked(), &fd)?;
             let a = pre.tanh()?;

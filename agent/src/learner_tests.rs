@@ -102,6 +102,7 @@ fn train_task(l: &mut Learner, start: f32) -> f32 {
     ret
 }
 
+/// Equality without printing megabytes of state on failure.
 fn snapshots_equal(a: &LearnerSnapshot, b: &LearnerSnapshot) -> bool {
     a == b
 }
@@ -146,7 +147,7 @@ fn undo_then_redo_ends_bit_identical_to_doing_it_once() {
         // And the snapshot itself was not disturbed by the writes after it.
         l.restore(&before).unwrap();
         assert!(snapshots_equal(&l.snapshot().unwrap(), &before));
-        assert_ne!(before, once);
+        assert!(before != once);
     }
 }
 
@@ -161,7 +162,7 @@ fn undo_goes_back_two_tasks_and_undoes_a_test_drive_too() {
     train_task(&mut l, -0.3);
     l.restore(&s1).unwrap();
     l.restore(&s0).unwrap();
-    assert_eq!(l.snapshot().unwrap(), s0);
+    assert!(l.snapshot().unwrap() == s0);
     assert_eq!(l.train_episodes(), 1);
 }
 
@@ -175,8 +176,8 @@ fn same_seed_same_bits_other_seed_other_bits() {
         l.snapshot().unwrap()
     };
     let a = run(3);
-    assert_eq!(a, run(3));
-    assert_ne!(a, run(4));
+    assert!(a == run(3), "same seed, different state");
+    assert!(a != run(4), "different seeds, same state");
 }
 
 #[test]
@@ -286,10 +287,7 @@ fn weights_round_trip_through_safetensors() {
     assert_eq!(a.policy(&o).unwrap(), b.policy(&o).unwrap());
     let sa = a.snapshot().unwrap();
     let sb = b.snapshot().unwrap();
-    assert_eq!(
-        (sa.online.clone(), sa.targets.clone()),
-        (sb.online.clone(), sb.targets.clone())
-    );
+    assert!(sa.online == sb.online && sa.targets == sb.targets);
     let other = Learner::new(
         &LearnerConfig {
             hidden: 9,
@@ -430,4 +428,33 @@ fn the_actor_learns_a_one_step_task_from_pixels() {
             .unwrap()[0];
         assert!(a * pos.signum() > 0.2, "column at {pos}: action {a}");
     }
+}
+
+/// Resume's path: a snapshot serialised, read back into a fresh learner of the same
+/// configuration, continues exactly as the original does.
+#[test]
+fn a_serialised_snapshot_restored_into_a_new_learner_continues_identically() {
+    let cfg = all_options(small_cfg());
+    let mut a = Learner::new(&cfg, image_spec(), 21).unwrap();
+    train_task(&mut a, 0.0);
+    train_task(&mut a, 0.4);
+    let json = serde_json::to_string(&a.snapshot().unwrap()).unwrap();
+    let back: LearnerSnapshot = serde_json::from_str(&json).unwrap();
+    let orig = a.snapshot().unwrap();
+    assert!(back.online == orig.online, "online");
+    assert!(back.targets == orig.targets, "targets");
+    assert!(back.critic_opt == orig.critic_opt, "copt");
+    assert!(back.actor_opt == orig.actor_opt, "aopt");
+    assert!(back.replay == orig.replay, "replay");
+    assert!(back.noise == orig.noise, "noise");
+    assert!(back.rng_noise == orig.rng_noise, "rng");
+    assert!(back == orig);
+    let mut b = Learner::new(&cfg, image_spec(), 999).unwrap();
+    b.restore(&back).unwrap();
+    train_task(&mut a, -0.2);
+    train_task(&mut b, -0.2);
+    assert!(a.snapshot().unwrap() == b.snapshot().unwrap());
+    // A learner of another shape refuses it.
+    let mut c = Learner::new(&LearnerConfig { hidden: 4, ..cfg }, image_spec(), 0).unwrap();
+    assert!(c.restore(&back).is_err());
 }

@@ -232,15 +232,18 @@ mod tests {
         let a = Var::from_slice(&[0.3f32, -0.7], 2, &Device::Cpu).unwrap();
         let mut opt = Adam::new(vec![a.clone()], params);
         for k in 0..3 {
-            opt.step(&store(std::slice::from_ref(&a), &[&[k as f32, 1.0]])).unwrap();
+            opt.step(&store(std::slice::from_ref(&a), &[&[k as f32, 1.0]]))
+                .unwrap();
         }
         let (saved_p, saved_s) = (a.as_tensor().to_vec1::<f32>().unwrap(), opt.state().clone());
-        opt.step(&store(std::slice::from_ref(&a), &[&[0.25, -2.0]])).unwrap();
+        opt.step(&store(std::slice::from_ref(&a), &[&[0.25, -2.0]]))
+            .unwrap();
         let once = a.as_tensor().to_vec1::<f32>().unwrap();
         a.set(&Tensor::from_slice(&saved_p, 2, &Device::Cpu).unwrap())
             .unwrap();
         opt.set_state(&saved_s).unwrap();
-        opt.step(&store(std::slice::from_ref(&a), &[&[0.25, -2.0]])).unwrap();
+        opt.step(&store(std::slice::from_ref(&a), &[&[0.25, -2.0]]))
+            .unwrap();
         assert_eq!(a.as_tensor().to_vec1::<f32>().unwrap(), once);
     }
 }

@@ -15,7 +15,7 @@
 //! # Memory
 //! Per slot: `c·h·w` bytes of frame + 4 bytes per scalar + 4 per action dimension + 4
 //! (reward) + 1 (flags) + 8 (priority) + about 16 (sum-tree nodes, power-of-two rounded), in
-//! all [`Replay::bytes_per_slot`]. At 3×64×64 with 2 scalars and 2 actions: 12,345 bytes, so
+//! all [`Replay::bytes_per_slot`]. At 3×64×64 with 2 scalars and 2 actions: 12,343 bytes, so
 //! the default capacity of 20,000 slots takes about 247 MB when full (allocated as it fills,
 //! in chunks of about 128 KB). A transition costs one slot, plus one slot per episode.
 //!
