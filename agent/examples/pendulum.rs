@@ -77,7 +77,7 @@ fn config(td3: bool) -> LearnerConfig {
         mlp_encoder: vec![128],
         hidden: 128,
         td3,
-        policy_delay: if td3 { 2 } else { 1 },
+        policy_delay: 1,
         ..LearnerConfig::default()
     }
 }
@@ -102,6 +102,8 @@ fn main() -> Result<()> {
     let mut seed = 0u64;
     let mut episodes = 100usize;
     let mut td3 = false;
+    let mut delay = None;
+    let mut target_noise = None;
     let mut threads = "1".to_string();
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
@@ -111,13 +113,21 @@ fn main() -> Result<()> {
             "--episodes" => episodes = val()?.parse()?,
             "--threads" => threads = val()?,
             "--td3" => td3 = true,
+            "--policy-delay" => delay = Some(val()?.parse()?),
+            "--target-noise" => target_noise = Some(val()?.parse()?),
             _ => bail!("unknown argument {a}; use --seed N, --episodes N, --threads N, --td3"),
         }
     }
     // SAFETY: no other thread exists yet.
     unsafe { std::env::set_var("RAYON_NUM_THREADS", &threads) };
 
-    let cfg = config(td3);
+    let mut cfg = config(td3);
+    if let Some(d) = delay {
+        cfg.policy_delay = d;
+    }
+    if let Some(n) = target_noise {
+        cfg.target_noise = n;
+    }
     let spec = ObsSpec {
         image: None,
         scalars: 3,
@@ -130,7 +140,7 @@ fn main() -> Result<()> {
         "pendulum: seed {seed}, {} DDPG{}, {} parameters, {episodes} episodes of {} steps",
         if td3 { "TD3" } else { "plain" },
         if td3 {
-            " (clipped double Q, smoothing, delay 2)"
+            " (clipped double Q, target smoothing)"
         } else {
             ""
         },

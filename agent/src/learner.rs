@@ -542,8 +542,10 @@ impl Learner {
         self.counters.optimise_steps
     }
 
-    /// Whether the next training episode is a pure exploration episode (and no optimisation
-    /// should follow the current one until this turns false).
+    /// Whether training episodes are still pure exploration: true while fewer than
+    /// `exploration_episodes` training episodes have ended. The agent thread optimises after
+    /// a training episode once its [`Learner::end_training_episode`] has made this false, so
+    /// the first optimisation follows the last exploration episode.
     pub fn exploring(&self) -> bool {
         self.counters.train_episodes < u64::from(self.cfg.exploration_episodes)
     }

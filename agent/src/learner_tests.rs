@@ -208,6 +208,13 @@ fn snapshots_are_cheap_while_the_buffer_is_shared() {
 }
 
 #[test]
+fn the_learner_can_move_to_the_agent_thread() {
+    fn send<T: Send + 'static>() {}
+    send::<Learner>();
+    send::<LearnerSnapshot>();
+}
+
+#[test]
 fn exploration_episodes_and_the_half_life() {
     let cfg = LearnerConfig {
         exploration_episodes: 2,
