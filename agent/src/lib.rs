@@ -13,10 +13,13 @@ pub mod messages;
 pub mod nets;
 pub mod noise;
 pub mod optim;
+pub mod policy;
 pub mod replay;
+pub mod runfolder;
 pub mod slots;
 pub mod summary;
 pub mod sumtree;
+pub mod workflow;
 
 pub use learner::{
     ExplorationPolicy, Learner, LearnerConfig, LearnerSnapshot, Obs, ObsSpec, OptimiseReport,
