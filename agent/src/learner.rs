@@ -58,6 +58,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail, ensure};
 use candle_core::{Device, Tensor};
+use l2d_vehicle::Image;
 use rand::{RngExt, SeedableRng};
 use rand_distr::StandardNormal;
 use rand_pcg::Pcg64Mcg;
@@ -210,6 +211,17 @@ pub struct ObsSpec {
     pub action_dim: usize,
 }
 
+impl ObsSpec {
+    /// The spec for RGB frames shaped like `image`, with `scalars` scalars.
+    pub fn for_image(image: &Image, scalars: usize, action_dim: usize) -> Self {
+        Self {
+            image: Some((3, image.height, image.width)),
+            scalars,
+            action_dim,
+        }
+    }
+}
+
 /// One observation as the learner reads it.
 #[derive(Clone, Copy, Debug)]
 pub struct Obs<'a> {
@@ -217,6 +229,24 @@ pub struct Obs<'a> {
     pub image: Option<&'a [u8]>,
     /// The scalars.
     pub scalars: &'a [f32],
+}
+
+impl<'a> Obs<'a> {
+    /// A camera frame and the scalars.
+    pub fn with_image(image: &'a Image, scalars: &'a [f32]) -> Self {
+        Self {
+            image: Some(&image.data),
+            scalars,
+        }
+    }
+
+    /// Scalars only (vector observations).
+    pub fn vector(scalars: &'a [f32]) -> Self {
+        Self {
+            image: None,
+            scalars,
+        }
+    }
 }
 
 /// What one optimisation step did.

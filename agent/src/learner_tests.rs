@@ -208,6 +208,17 @@ fn snapshots_are_cheap_while_the_buffer_is_shared() {
 }
 
 #[test]
+fn a_vehicle_image_fits_the_spec_made_from_it() {
+    let mut img = Image::new(40, 33);
+    img.data[3 * (10 * 40 + 7)] = 255;
+    let spec = ObsSpec::for_image(&img, 2, 2);
+    assert_eq!(spec.image, Some((3, 33, 40)));
+    let mut l = Learner::new(&small_cfg(), spec, 0).unwrap();
+    let a = l.act(&Obs::with_image(&img, &[0.1, 0.0]), false).unwrap();
+    assert!(a.len() == 2 && a.iter().all(|x| x.abs() <= 1.0));
+}
+
+#[test]
 fn the_learner_can_move_to_the_agent_thread() {
     fn send<T: Send + 'static>() {}
     send::<Learner>();
