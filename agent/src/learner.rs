@@ -156,7 +156,9 @@ pub struct LearnerConfig {
     pub target_noise: f32,
     /// TD3 target policy smoothing: the noise is clipped to ± this.
     pub target_noise_clip: f32,
-    /// Update the actor and the targets every this many critic updates (TD3: 2; DDPG: 1).
+    /// Update the actor and the targets every this many critic updates (DDPG: 1; the TD3
+    /// paper: 2, which `td3` does not imply — on Pendulum within 20,000 steps, seed 0, TD3
+    /// with delay 2 did not learn (−1500) while delay 1 reached −167).
     pub policy_delay: u32,
 }
 
