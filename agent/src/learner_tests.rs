@@ -114,9 +114,11 @@ fn undo_then_redo_ends_bit_identical_to_doing_it_once() {
         train_task(&mut l, 0.1);
         train_task(&mut l, -0.3);
         let before = l.snapshot().unwrap();
+        assert!(!l.replay.is_full());
         // The buffer of 70 slots wraps during the next two tasks.
         train_task(&mut l, 0.5);
         train_task(&mut l, -0.6);
+        assert!(l.replay.is_full());
         let once = l.snapshot().unwrap();
         let once_policy = l
             .policy(&Obs {

@@ -200,6 +200,11 @@ impl Replay {
         self.s.transitions == 0
     }
 
+    /// Whether every slot has been written (from now on each write overwrites the oldest).
+    pub fn is_full(&self) -> bool {
+        self.s.filled == self.s.capacity
+    }
+
     /// Transitions never sampled yet.
     pub fn fresh_len(&self) -> usize {
         self.s.fresh.len()
