@@ -6,6 +6,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, anyhow, bail};
+use l2d_agent::LearnerConfig;
 use l2d_agent::workflow::AgentConfig;
 use l2d_vehicle::{camera::CameraConfig, can::CanConfig, control::ControlConfig, sim::SimConfig};
 use serde::{Deserialize, Serialize};
@@ -85,6 +86,8 @@ pub struct Config {
     pub can: CanConfig,
     /// The task workflow and the policy.
     pub agent: AgentConfig,
+    /// The learner: DDPG, replay, exploration noise, the networks.
+    pub learner: LearnerConfig,
 }
 
 impl Config {

@@ -44,6 +44,8 @@ fn start(
     let vehicle = crate::vehicles::build(cfg)?;
     workflow::spawn(AgentSetup {
         config: cfg.agent.clone(),
+        learner: cfg.learner.clone(),
+        image: (cfg.camera.width, cfg.camera.height),
         seed: cfg.seed,
         config_json,
         vehicle,

@@ -6,9 +6,11 @@
 use anyhow::Result;
 use l2d_vehicle::{Action, Observation};
 use rand::SeedableRng;
-use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
+
+use crate::noise::OuNoise;
+use crate::{Learner, LearnerConfig, LearnerSnapshot, Obs, ObsSpec, OptimiseReport, OptimiseStep};
 
 /// Which policy drives.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -81,54 +83,80 @@ impl ZeroPolicy {
     }
 }
 
-/// The random policy: discrete Ornstein-Uhlenbeck noise on both normalised actions,
-/// `x += θ(μ − x) + σ ε`, reset to μ at each episode start.
+/// The random policy: the learner's Ornstein-Uhlenbeck exploration noise alone on both
+/// normalised actions, reset to μ at each episode start.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RandomPolicy {
-    theta: f32,
-    sigma: f32,
-    x: [f32; 2],
+    noise: OuNoise,
     rng: Pcg64Mcg,
 }
 
 impl RandomPolicy {
-    /// A random policy with the given OU parameters (μ = 0) and seed.
-    pub fn new(theta: f32, sigma: f32, seed: u64) -> Self {
+    /// A random policy with the OU parameters of `cfg` and a seed.
+    pub fn new(cfg: &LearnerConfig, seed: u64) -> Self {
         Self {
-            theta,
-            sigma,
-            x: [0.0; 2],
+            noise: OuNoise::new(2, cfg.ou_theta, cfg.ou_mu, cfg.ou_sigma),
             rng: Pcg64Mcg::seed_from_u64(seed),
         }
     }
 
     /// Reset the process to its mean.
     pub fn begin_episode(&mut self) {
-        self.x = [0.0; 2];
+        self.noise.reset();
     }
 
     /// The next normalised action.
     pub fn act(&mut self) -> [f32; 2] {
-        for x in &mut self.x {
-            let e: f32 = StandardNormal.sample(&mut self.rng);
-            *x += self.theta * (0.0 - *x) + self.sigma * e;
-        }
-        self.x.map(|x| x.clamp(-1.0, 1.0))
+        let x = self.noise.step(&mut self.rng);
+        [x[0].clamp(-1.0, 1.0), x[1].clamp(-1.0, 1.0)]
+    }
+}
+
+/// The learned policy: DDPG's actor (plus exploration noise in training episodes), learning
+/// from every training episode.
+pub struct LearnedPolicy {
+    learner: Learner,
+}
+
+impl LearnedPolicy {
+    /// A new learner for `width`×`height` RGB frames plus the two measured scalars.
+    pub fn new(cfg: &LearnerConfig, width: usize, height: usize, seed: u64) -> Result<Self> {
+        let spec = ObsSpec {
+            image: Some((3, height, width)),
+            scalars: 2,
+            action_dim: 2,
+        };
+        Ok(Self {
+            learner: Learner::new(cfg, spec, seed)?,
+        })
+    }
+
+    /// The learner.
+    pub fn learner(&self) -> &Learner {
+        &self.learner
     }
 }
 
 /// A policy of any kind, with the state an undo restores.
-#[derive(Clone, Debug)]
 pub enum Policy {
     /// Steering 0 at a constant speed.
     Zero(ZeroPolicy),
     /// Noise alone.
     Random(RandomPolicy),
+    /// DDPG.
+    Learned(Box<LearnedPolicy>),
 }
 
 /// An exact copy of a policy's state.
 #[derive(Clone, Debug)]
-pub struct PolicySnapshot(Policy);
+pub enum PolicySnapshot {
+    /// The zero policy has no state.
+    Zero,
+    /// The random policy's noise and generator.
+    Random(RandomPolicy),
+    /// Everything the learner is.
+    Learned(Box<LearnerSnapshot>),
+}
 
 impl Policy {
     /// Called when an episode starts.
@@ -136,20 +164,70 @@ impl Policy {
         match self {
             Policy::Zero(_) => {}
             Policy::Random(p) => p.begin_episode(),
+            Policy::Learned(p) => p.learner.begin_episode(),
         }
     }
 
     /// The action for `obs`; `explore` adds exploration noise (training episodes).
-    pub fn act(
-        &mut self,
-        _obs: &Observation,
-        _explore: bool,
-        scale: &ActionScale,
-    ) -> Result<Action> {
+    pub fn act(&mut self, obs: &Observation, explore: bool, scale: &ActionScale) -> Result<Action> {
         Ok(match self {
             Policy::Zero(p) => p.act(),
             Policy::Random(p) => scale.to_action(&p.act()),
+            Policy::Learned(p) => {
+                let scalars = scale.scalars(obs);
+                let a = p
+                    .learner
+                    .act(&Obs::with_image(&obs.image, &scalars), explore)?;
+                scale.to_action(&a)
+            }
         })
+    }
+
+    /// Store a training transition (the learned policy only): `applied` is the action the
+    /// vehicle actually applied; `done` marks a terminal transition.
+    pub fn remember(
+        &mut self,
+        obs: &Observation,
+        applied: &Action,
+        reward: f32,
+        next: &Observation,
+        done: bool,
+        scale: &ActionScale,
+    ) -> Result<()> {
+        if let Policy::Learned(p) = self {
+            let (s, s2) = (scale.scalars(obs), scale.scalars(next));
+            p.learner.remember(
+                &Obs::with_image(&obs.image, &s),
+                &scale.normalise(applied),
+                reward,
+                &Obs::with_image(&next.image, &s2),
+                done,
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Count a finished training episode; returns whether optimisation should follow.
+    pub fn end_training_episode(&mut self) -> bool {
+        match self {
+            Policy::Learned(p) => {
+                p.learner.end_training_episode();
+                !p.learner.exploring()
+            }
+            _ => false,
+        }
+    }
+
+    /// Optimise the learned policy (250 steps by default), reporting each step to
+    /// `progress`, which returns false to stop early.
+    pub fn optimise(
+        &mut self,
+        progress: &mut dyn FnMut(&OptimiseStep) -> bool,
+    ) -> Result<Option<OptimiseReport>> {
+        match self {
+            Policy::Learned(p) => Ok(Some(p.learner.optimise(progress)?)),
+            _ => Ok(None),
+        }
     }
 
     /// The exploration noise scale (1 for the random policy, 0 for the zero policy).
@@ -157,22 +235,43 @@ impl Policy {
         match self {
             Policy::Zero(_) => 0.0,
             Policy::Random(_) => 1.0,
+            Policy::Learned(p) => p.learner.noise_scale(),
         }
     }
 
-    /// Whether training episodes are still pure exploration (never optimised).
+    /// Whether the next training episode is pure exploration.
     pub fn exploring(&self) -> bool {
-        true
+        match self {
+            Policy::Learned(p) => p.learner.exploring(),
+            _ => true,
+        }
+    }
+
+    /// The learner, for the learned policy.
+    pub fn learner(&self) -> Option<&Learner> {
+        match self {
+            Policy::Learned(p) => Some(&p.learner),
+            _ => None,
+        }
     }
 
     /// An exact copy of the state, for undo.
     pub fn snapshot(&self) -> Result<PolicySnapshot> {
-        Ok(PolicySnapshot(self.clone()))
+        Ok(match self {
+            Policy::Zero(_) => PolicySnapshot::Zero,
+            Policy::Random(p) => PolicySnapshot::Random(p.clone()),
+            Policy::Learned(p) => PolicySnapshot::Learned(Box::new(p.learner.snapshot()?)),
+        })
     }
 
     /// Go back to a snapshot.
     pub fn restore(&mut self, s: &PolicySnapshot) -> Result<()> {
-        *self = s.0.clone();
+        match (self, s) {
+            (Policy::Zero(_), PolicySnapshot::Zero) => {}
+            (Policy::Random(p), PolicySnapshot::Random(r)) => *p = r.clone(),
+            (Policy::Learned(p), PolicySnapshot::Learned(l)) => p.learner.restore(l)?,
+            _ => anyhow::bail!("a snapshot of another policy kind cannot be restored"),
+        }
         Ok(())
     }
 }

@@ -169,6 +169,20 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// Make a finished temporary file durable and move it over `path` atomically.
+pub fn sync_and_rename(tmp: &Path, path: &Path) -> Result<()> {
+    let result = (|| -> std::io::Result<()> {
+        File::open(tmp)?.sync_all()?;
+        std::fs::rename(tmp, path)?;
+        let dir = path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        File::open(dir)?.sync_all()
+    })();
+    result.with_context(|| format!("cannot write {}", path.display()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -28,7 +28,7 @@ pub struct EpisodeRecord {
     pub disengagement: bool,
     /// The exploration noise scale during the episode (0 for test episodes).
     pub noise_scale: f32,
-    /// Training: a pure exploration episode, not followed by optimisation.
+    /// Training: a pure exploration episode (noise alone, no policy).
     pub exploring: bool,
     /// Mean critic loss of the optimisation after this episode.
     pub critic_loss: Option<f32>,

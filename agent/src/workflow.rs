@@ -21,10 +21,13 @@ use anyhow::{Context, Result};
 use l2d_vehicle::{DisengageReason, EpisodeEnd, EpisodeKind, Observation, Vehicle};
 use serde::{Deserialize, Serialize};
 
+use crate::LearnerConfig;
 use crate::messages::{
     Command, EpisodeTask, Event, OptimiseProgress, RunInfo, Status, Task, Telemetry,
 };
-use crate::policy::{ActionScale, Policy, PolicyKind, PolicySnapshot, RandomPolicy, ZeroPolicy};
+use crate::policy::{
+    ActionScale, LearnedPolicy, Policy, PolicyKind, PolicySnapshot, RandomPolicy, ZeroPolicy,
+};
 use crate::runfolder::RunFolder;
 use crate::summary::{EpisodeRecord, Summary, Table};
 
@@ -62,10 +65,6 @@ pub struct AgentConfig {
     pub test_max_disengagements: u32,
     /// The zero policy's constant speed set-point, km/h.
     pub zero_speed_kmh: f32,
-    /// The random policy's OU mean reversion θ.
-    pub random_theta: f32,
-    /// The random policy's OU noise σ.
-    pub random_sigma: f32,
     /// Telemetry events per second of wall-clock time, at most.
     pub telemetry_hz: f32,
 }
@@ -78,8 +77,6 @@ impl Default for AgentConfig {
             undo_depth: 20,
             test_max_disengagements: 100,
             zero_speed_kmh: 8.0,
-            random_theta: 0.6,
-            random_sigma: 0.4,
             telemetry_hz: 10.0,
         }
     }
@@ -89,6 +86,10 @@ impl Default for AgentConfig {
 pub struct AgentSetup {
     /// Workflow settings.
     pub config: AgentConfig,
+    /// The learner's settings (the random policy uses its noise settings).
+    pub learner: LearnerConfig,
+    /// The camera frame's width and height (the model's input).
+    pub image: (usize, usize),
     /// The run's seed.
     pub seed: u64,
     /// The effective config of the whole run, recorded in the summary.
@@ -162,6 +163,7 @@ enum Driven {
 
 struct Agent {
     config: AgentConfig,
+    learner_config: LearnerConfig,
     kind: PolicyKind,
     config_json: serde_json::Value,
     vehicle: Box<dyn Vehicle>,
@@ -184,16 +186,13 @@ impl Agent {
             PolicyKind::Zero => Policy::Zero(ZeroPolicy {
                 speed_kmh: s.config.zero_speed_kmh,
             }),
-            PolicyKind::Random => Policy::Random(RandomPolicy::new(
-                s.config.random_theta,
-                s.config.random_sigma,
-                s.seed,
-            )),
-            PolicyKind::Learned => {
-                anyhow::bail!("the learned policy is not available in this build yet")
-            }
+            PolicyKind::Random => Policy::Random(RandomPolicy::new(&s.learner, s.seed)),
+            PolicyKind::Learned => Policy::Learned(Box::new(LearnedPolicy::new(
+                &s.learner, s.image.0, s.image.1, s.seed,
+            )?)),
         };
         Ok(Agent {
+            learner_config: s.learner,
             kind: s.config.policy,
             config: s.config,
             config_json: s.config_json,
@@ -239,9 +238,9 @@ impl Agent {
             vehicle: self.vehicle.status(),
             state: self.config.state.name().into(),
             policy: self.kind.name().into(),
-            noise_half_life: 250.0,
-            optimise_steps: 250,
-            exploration_episodes: 0,
+            noise_half_life: self.learner_config.noise_half_life,
+            optimise_steps: self.learner_config.optimise_steps,
+            exploration_episodes: self.learner_config.exploration_episodes,
         }
     }
 
@@ -395,6 +394,14 @@ impl Agent {
             "test_drives": self.counters.test_drives,
             "table": table,
         }))?;
+        if let Some(learner) = self.policy.learner() {
+            let dir = self.run.checkpoint_dir();
+            std::fs::create_dir_all(&dir)
+                .with_context(|| format!("cannot create {}", dir.display()))?;
+            let tmp = dir.join(".model.safetensors.tmp");
+            learner.save_weights(&tmp)?;
+            crate::runfolder::sync_and_rename(&tmp, &dir.join("model.safetensors"))?;
+        }
         self.run.write_summary(&self.summary())
     }
 
@@ -441,8 +448,79 @@ impl Agent {
         record.exploring = exploring;
         self.counters.train_episodes += 1;
         self.emit(Event::EpisodeEnded(record.clone()));
+        if self.policy.end_training_episode() {
+            let started = Instant::now();
+            if let Some(report) = self.optimise()? {
+                record.critic_loss = Some(report.critic_loss);
+                record.actor_loss = report.actor_loss;
+                record.optimise_s = Some(started.elapsed().as_secs_f32());
+            }
+        }
         self.records.push(record);
         Ok(Outcome::Finished)
+    }
+
+    /// Optimise after a training episode, reporting progress and answering commands (a quit
+    /// lets the optimisation finish first, so the task completes).
+    fn optimise(&mut self) -> Result<Option<crate::OptimiseReport>> {
+        let started = Instant::now();
+        let mut last_event: Option<Instant> = None;
+        let every = Duration::from_millis(50);
+        let (commands, events, quit) = (&self.commands, &self.events, &mut self.quit);
+        let refuse = |why: String| {
+            tracing::warn!("refused: {why}");
+            events.send(Event::Refused(why)).ok();
+        };
+        let report = self.policy.optimise(&mut |s| {
+            loop {
+                match commands.try_recv() {
+                    Ok(Command::Quit | Command::Run(Task::Done))
+                    | Err(TryRecvError::Disconnected) => {
+                        if !*quit {
+                            tracing::info!("finishing the optimisation, then saving and exiting");
+                        }
+                        *quit = true;
+                    }
+                    Ok(Command::Disengage) => {
+                        refuse("optimising: no episode is running to take over".into())
+                    }
+                    Ok(Command::Run(t)) => refuse(format!(
+                        "{} refused: optimising {}/{}",
+                        t.name(),
+                        s.step,
+                        s.total
+                    )),
+                    Err(TryRecvError::Empty) => break,
+                }
+            }
+            let now = Instant::now();
+            if s.step == s.total || last_event.is_none_or(|t| now.duration_since(t) >= every) {
+                last_event = Some(now);
+                let elapsed_s = started.elapsed().as_secs_f32();
+                events
+                    .send(Event::Optimising(OptimiseProgress {
+                        step: s.step,
+                        total: s.total,
+                        critic_loss: s.critic_loss,
+                        actor_loss: s.actor_loss.unwrap_or(f32::NAN),
+                        elapsed_s,
+                        eta_s: elapsed_s / s.step as f32 * (s.total - s.step) as f32,
+                    }))
+                    .ok();
+            }
+            true
+        })?;
+        if let Some(r) = &report {
+            tracing::info!(
+                "optimised {} steps in {:.1} s: critic {:.4}, actor {:?}, |pre-tanh| {:?}",
+                r.steps,
+                started.elapsed().as_secs_f32(),
+                r.critic_loss,
+                r.actor_loss,
+                r.actor_pre_tanh_abs
+            );
+        }
+        Ok(report)
     }
 
     fn test(&mut self) -> Result<Outcome> {
@@ -501,6 +579,17 @@ impl Agent {
             let step = self.vehicle.step(action)?;
             steps += 1;
             distance += step.reward_m;
+            if task == EpisodeTask::Train {
+                let terminal = step.end.is_some_and(|e| e.is_disengagement());
+                self.policy.remember(
+                    &obs,
+                    &step.applied,
+                    step.reward_m,
+                    &step.obs,
+                    terminal,
+                    &self.scale,
+                )?;
+            }
             if self.realtime > 0.0 {
                 let due = started + self.policy_step.mul_f32(steps as f32 / self.realtime);
                 if let Some(wait) = due.checked_duration_since(Instant::now()) {
@@ -590,10 +679,5 @@ impl Agent {
                 Err(TryRecvError::Disconnected) => return Ok(Some(None)),
             }
         }
-    }
-
-    #[allow(dead_code)]
-    fn optimising(&self, p: OptimiseProgress) {
-        self.emit(Event::Optimising(p));
     }
 }

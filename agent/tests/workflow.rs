@@ -86,6 +86,8 @@ fn start_paced(name: &str, policy: PolicyKind, realtime: f32) -> (AgentHandle, s
     };
     let handle = workflow::spawn(AgentSetup {
         config,
+        learner: l2d_agent::LearnerConfig::default(),
+        image: (4, 4),
         seed: 7,
         config_json: serde_json::json!({}),
         vehicle: Box::new(Scripted {
