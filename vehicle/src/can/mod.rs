@@ -15,6 +15,9 @@ pub struct CanConfig {
 
 impl Default for CanConfig {
     fn default() -> Self {
-        Self { interface: "can0".into(), log: None }
+        Self {
+            interface: "can0".into(),
+            log: None,
+        }
     }
 }

@@ -1,0 +1,110 @@
+//! Runtime choice of the instruction set: AVX-512F, else AVX2+FMA, else the portable code.
+//! Each kernel of `kern.rs` is instantiated here once per ISA inside a function compiled with
+//! that ISA's `#[target_feature]`, so the build needs no `-C target-cpu` and runs anywhere.
+
+use super::kern::{self, Geom, InKind};
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicU8, Ordering};
+
+/// An instruction set the kernels are compiled for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Isa {
+    /// 512-bit vectors (AVX-512F).
+    Avx512,
+    /// 256-bit vectors with FMA (AVX2 + FMA).
+    Avx2,
+    /// Baseline target (SSE2 on x86-64), no FMA.
+    Portable,
+}
+
+static FORCED: AtomicU8 = AtomicU8::new(0);
+
+/// What this CPU supports best.
+pub fn detected() -> Isa {
+    static D: OnceLock<Isa> = OnceLock::new();
+    *D.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if is_x86_feature_detected!("avx512f") {
+                return Isa::Avx512;
+            }
+            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+                return Isa::Avx2;
+            }
+        }
+        Isa::Portable
+    })
+}
+
+/// The instruction set the kernels use now: [`detected`] unless [`force`]d.
+pub fn current() -> Isa {
+    match FORCED.load(Ordering::Relaxed) {
+        1 => Isa::Avx512,
+        2 => Isa::Avx2,
+        3 => Isa::Portable,
+        _ => detected(),
+    }
+}
+
+/// Forces an instruction set (for tests and comparisons), or back to detection with `None`.
+/// Forcing one the CPU lacks falls back to what [`detected`] allows.
+pub fn force(isa: Option<Isa>) {
+    let v = match isa {
+        None => 0,
+        Some(i) if !supported(i) => 0,
+        Some(Isa::Avx512) => 1,
+        Some(Isa::Avx2) => 2,
+        Some(Isa::Portable) => 3,
+    };
+    FORCED.store(v, Ordering::Relaxed);
+}
+
+fn supported(i: Isa) -> bool {
+    match (i, detected()) {
+        (Isa::Portable, _) => true,
+        (Isa::Avx2, Isa::Avx2 | Isa::Avx512) => true,
+        (Isa::Avx512, Isa::Avx512) => true,
+        _ => false,
+    }
+}
+
+/// Generates a safe-to-call-given-valid-pointers dispatcher `$name(isa, args)` over the
+/// three instantiations of `kern::$kern`.
+macro_rules! dispatch {
+    ($name:ident => $kern:ident ( $($a:ident : $t:ty),* )) => {
+        /// Runs the kernel of the same name in `kern.rs` on `isa`.
+        ///
+        /// # Safety
+        /// Pointers must be valid as the kernel documents; `isa` must be supported.
+        #[allow(clippy::too_many_arguments)]
+        pub(crate) unsafe fn $name(isa: Isa, $($a: $t),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f")]
+                #[allow(clippy::too_many_arguments)]
+                unsafe fn avx512($($a: $t),*) {
+                    unsafe { kern::$kern::<super::simd::Avx512>($($a),*) }
+                }
+                #[target_feature(enable = "avx2,fma")]
+                #[allow(clippy::too_many_arguments)]
+                unsafe fn avx2($($a: $t),*) {
+                    unsafe { kern::$kern::<super::simd::Avx2>($($a),*) }
+                }
+                match isa {
+                    Isa::Avx512 => return unsafe { avx512($($a),*) },
+                    Isa::Avx2 => return unsafe { avx2($($a),*) },
+                    Isa::Portable => {}
+                }
+            }
+            let _ = isa;
+            unsafe { kern::$kern::<super::simd::Portable>($($a),*) }
+        }
+    };
+}
+
+dispatch!(fwd_sample => fwd_sample(x: *const f32, kind: InKind, g: Geom, wp: *const f32,
+    bias: *const f32, out: *mut f32, relu: bool));
+dispatch!(dw_sample => dw_sample(x: *const f32, kind: InKind, g: Geom, dyp: *const f32,
+    dw: *mut f32, db: *mut f32));
+dispatch!(dx_sample => dx_sample(g: Geom, dyp: *const f32, wt: *const f32, out: *mut f32,
+    out_rs: usize, mask: Option<*const f32>));

@@ -1,0 +1,431 @@
+//! The convolution kernels for one sample, generic over the vector type [`V16`]: forward,
+//! weight gradient and input gradient of a 3×3, stride-2, unpadded convolution with 16 output
+//! channels. Activations are NHWC with the 16 channels of a pixel in one vector; the input of
+//! the first layer may instead be planar (NCHW, unit stride along a row), read in place.
+//!
+//! Everything is `#[inline(always)]` so that `isa.rs` can instantiate it inside functions
+//! compiled with AVX-512 or AVX2 enabled. Pointers are raw: the callers in `op.rs` and
+//! `stack.rs` check every shape before calling, and each function says what it reads/writes.
+
+use super::simd::V16;
+
+/// Block sizes (output pixels computed together, each in its own accumulator).
+pub(crate) trait Blocking: V16 {
+    /// The largest block the ISA's register file holds.
+    const PMAX: usize;
+}
+
+impl Blocking for super::simd::Portable {
+    const PMAX: usize = 2;
+}
+#[cfg(target_arch = "x86_64")]
+impl Blocking for super::simd::Avx2 {
+    const PMAX: usize = 6;
+}
+#[cfg(target_arch = "x86_64")]
+impl Blocking for super::simd::Avx512 {
+    const PMAX: usize = 16;
+}
+
+/// Calls `$body` with the const `$P` set to the runtime value `$len` (1..=16).
+macro_rules! by_len {
+    ($len:expr, |$P:ident| $body:expr) => {
+        match $len {
+            1 => {
+                const $P: usize = 1;
+                $body
+            }
+            2 => {
+                const $P: usize = 2;
+                $body
+            }
+            3 => {
+                const $P: usize = 3;
+                $body
+            }
+            4 => {
+                const $P: usize = 4;
+                $body
+            }
+            5 => {
+                const $P: usize = 5;
+                $body
+            }
+            6 => {
+                const $P: usize = 6;
+                $body
+            }
+            7 => {
+                const $P: usize = 7;
+                $body
+            }
+            8 => {
+                const $P: usize = 8;
+                $body
+            }
+            9 => {
+                const $P: usize = 9;
+                $body
+            }
+            10 => {
+                const $P: usize = 10;
+                $body
+            }
+            11 => {
+                const $P: usize = 11;
+                $body
+            }
+            12 => {
+                const $P: usize = 12;
+                $body
+            }
+            13 => {
+                const $P: usize = 13;
+                $body
+            }
+            14 => {
+                const $P: usize = 14;
+                $body
+            }
+            15 => {
+                const $P: usize = 15;
+                $body
+            }
+            16 => {
+                const $P: usize = 16;
+                $body
+            }
+            _ => unreachable!("block length out of range"),
+        }
+    };
+}
+
+/// How one sample's input is laid out.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum InKind {
+    /// NHWC with exactly 16 channels: channel stride 1, pixel stride 16, row stride `sh`.
+    Nhwc16 { sh: usize },
+    /// Planar: `c` channels of stride `sc`, rows of stride `sh`, unit stride along a row.
+    Planar { c: usize, sc: usize, sh: usize },
+}
+
+impl InKind {
+    /// Number of packed weight rows (`9 * c_in`).
+    pub(crate) fn k(self) -> usize {
+        match self {
+            InKind::Nhwc16 { .. } => 144,
+            InKind::Planar { c, .. } => 9 * c,
+        }
+    }
+}
+
+/// Spatial geometry of one layer: input `h × w`, output `oh × ow`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Geom {
+    pub h: usize,
+    pub w: usize,
+    pub oh: usize,
+    pub ow: usize,
+}
+
+impl Geom {
+    pub(crate) fn new(h: usize, w: usize) -> Self {
+        Geom {
+            h,
+            w,
+            oh: (h - 3) / 2 + 1,
+            ow: (w - 3) / 2 + 1,
+        }
+    }
+    /// Floats in the zero-bordered NHWC gradient buffer `(oh+2) × (ow+2) × 16`.
+    pub(crate) fn padded_len(&self) -> usize {
+        (self.oh + 2) * (self.ow + 2) * 16
+    }
+}
+
+/// Splits `n` items into `ceil(n / pmax)` blocks whose lengths differ by at most one and calls
+/// `f(start, len)` for each.
+#[inline(always)]
+fn blocks(n: usize, pmax: usize, mut f: impl FnMut(usize, usize)) {
+    let nb = n.div_ceil(pmax);
+    let mut start = 0;
+    for b in 0..nb {
+        let len = (n - start).div_ceil(nb - b);
+        f(start, len);
+        start += len;
+    }
+}
+
+// ---------------------------------------------------------------- forward
+
+/// `P` output pixels of one row, NHWC16 input. `x` points at input (2·oh, 2·ow0, 0); `wp` is
+/// packed `[(kh·3+kw)·16+ci][co]`; writes `P` pixels of 16 floats at `out` (stride 16).
+#[inline(always)]
+unsafe fn fwd_nhwc16_blk<V: V16, const P: usize>(
+    x: *const f32,
+    sh: usize,
+    wp: *const f32,
+    bias: V,
+    out: *mut f32,
+    relu: bool,
+) {
+    unsafe {
+        let mut acc = [bias; P];
+        for kh in 0..3 {
+            let r = x.add(kh * sh);
+            for kw in 0..3 {
+                let wk = wp.add((kh * 3 + kw) * 256);
+                let rk = r.add(kw * 16);
+                for ci in 0..16 {
+                    let wv = V::load(wk.add(ci * 16));
+                    for (p, a) in acc.iter_mut().enumerate() {
+                        *a = V::fma(V::splat(*rk.add(p * 32 + ci)), wv, *a);
+                    }
+                }
+            }
+        }
+        for (p, a) in acc.iter().enumerate() {
+            let v = if relu { a.relu() } else { *a };
+            v.store(out.add(p * 16));
+        }
+    }
+}
+
+/// `P` output pixels of one row, planar input. `x` points at input (ci 0, 2·oh, 2·ow0); `wp`
+/// is packed `[(ci·3+kh)·3+kw][co]`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn fwd_planar_blk<V: V16, const P: usize>(
+    x: *const f32,
+    c: usize,
+    sc: usize,
+    sh: usize,
+    wp: *const f32,
+    bias: V,
+    out: *mut f32,
+    relu: bool,
+) {
+    unsafe {
+        let mut acc = [bias; P];
+        for ci in 0..c {
+            for kh in 0..3 {
+                let r = x.add(ci * sc + kh * sh);
+                for kw in 0..3 {
+                    let wv = V::load(wp.add(((ci * 3 + kh) * 3 + kw) * 16));
+                    for (p, a) in acc.iter_mut().enumerate() {
+                        *a = V::fma(V::splat(*r.add(2 * p + kw)), wv, *a);
+                    }
+                }
+            }
+        }
+        for (p, a) in acc.iter().enumerate() {
+            let v = if relu { a.relu() } else { *a };
+            v.store(out.add(p * 16));
+        }
+    }
+}
+
+/// Forward of one sample: reads the input at `x` (layout `kind`), writes the NHWC output
+/// `[oh][ow][16]` at `out`, with bias and optionally the ReLU.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn fwd_sample<V: Blocking>(
+    x: *const f32,
+    kind: InKind,
+    g: Geom,
+    wp: *const f32,
+    bias: *const f32,
+    out: *mut f32,
+    relu: bool,
+) {
+    unsafe {
+        let b = V::load(bias);
+        for oh in 0..g.oh {
+            blocks(g.ow, V::PMAX, |ow0, len| {
+                let o = out.add((oh * g.ow + ow0) * 16);
+                match kind {
+                    InKind::Nhwc16 { sh } => {
+                        let xr = x.add(2 * oh * sh + 2 * ow0 * 16);
+                        by_len!(len, |P| fwd_nhwc16_blk::<V, P>(xr, sh, wp, b, o, relu))
+                    }
+                    InKind::Planar { c, sc, sh } => {
+                        let xr = x.add(2 * oh * sh + 2 * ow0);
+                        by_len!(len, |P| fwd_planar_blk::<V, P>(
+                            xr, c, sc, sh, wp, b, o, relu
+                        ))
+                    }
+                }
+            });
+        }
+    }
+}
+
+// ---------------------------------------------------------------- weight gradient
+
+/// Accumulates one sample's weight and bias gradients: `dw[k][co] += Σ x_patch[k] · dy[co]`
+/// (same packed `k` order as the forward's weights) and `db[co] += Σ dy[co]`. `dyp` is the
+/// zero-bordered, already ReLU-masked NHWC output gradient `[(oh+2)][(ow+2)][16]`.
+#[inline(always)]
+pub(crate) unsafe fn dw_sample<V: V16>(
+    x: *const f32,
+    kind: InKind,
+    g: Geom,
+    dyp: *const f32,
+    dw: *mut f32,
+    db: *mut f32,
+) {
+    unsafe {
+        let owp = g.ow + 2;
+        let dy_row = |oh: usize| dyp.add(((oh + 1) * owp + 1) * 16);
+        // bias
+        let mut sb = [V::zero(); 4];
+        for oh in 0..g.oh {
+            let d = dy_row(oh);
+            let mut i = 0;
+            while i + 4 <= g.ow {
+                for (j, s) in sb.iter_mut().enumerate() {
+                    *s = V::add(*s, V::load(d.add((i + j) * 16)));
+                }
+                i += 4;
+            }
+            while i < g.ow {
+                sb[0] = V::add(sb[0], V::load(d.add(i * 16)));
+                i += 1;
+            }
+        }
+        let s = V::add(V::add(sb[0], sb[1]), V::add(sb[2], sb[3]));
+        V::add(s, V::load(db)).store(db);
+
+        match kind {
+            InKind::Nhwc16 { sh } => {
+                for kh in 0..3 {
+                    for kw in 0..3 {
+                        let mut acc = [V::zero(); 16];
+                        for oh in 0..g.oh {
+                            let xr = x.add((2 * oh + kh) * sh + kw * 16);
+                            let d = dy_row(oh);
+                            for ow in 0..g.ow {
+                                let dyv = V::load(d.add(ow * 16));
+                                let xp = xr.add(ow * 32);
+                                for (ci, a) in acc.iter_mut().enumerate() {
+                                    *a = V::fma(V::splat(*xp.add(ci)), dyv, *a);
+                                }
+                            }
+                        }
+                        let base = dw.add((kh * 3 + kw) * 256);
+                        for (ci, a) in acc.iter().enumerate() {
+                            let p = base.add(ci * 16);
+                            V::add(*a, V::load(p)).store(p);
+                        }
+                    }
+                }
+            }
+            InKind::Planar { c, sc, sh } => {
+                for ci in 0..c {
+                    let mut acc = [V::zero(); 9];
+                    for oh in 0..g.oh {
+                        let r0 = x.add(ci * sc + 2 * oh * sh);
+                        let r1 = r0.add(sh);
+                        let r2 = r1.add(sh);
+                        let d = dy_row(oh);
+                        for ow in 0..g.ow {
+                            let dyv = V::load(d.add(ow * 16));
+                            let o = 2 * ow;
+                            for kw in 0..3 {
+                                acc[kw] = V::fma(V::splat(*r0.add(o + kw)), dyv, acc[kw]);
+                                acc[3 + kw] = V::fma(V::splat(*r1.add(o + kw)), dyv, acc[3 + kw]);
+                                acc[6 + kw] = V::fma(V::splat(*r2.add(o + kw)), dyv, acc[6 + kw]);
+                            }
+                        }
+                    }
+                    let base = dw.add(ci * 9 * 16);
+                    for (k, a) in acc.iter().enumerate() {
+                        let p = base.add(k * 16);
+                        V::add(*a, V::load(p)).store(p);
+                    }
+                }
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------- input gradient
+
+/// `P` input pixels of one row and one column parity: `dyp` zero-bordered output gradient,
+/// `owp` its padded width; `taps` the (kh, padded output row) pairs of this input row; the
+/// first input column is `2·j0 + par`. `wt` is packed `[(kh·3+kw)·16+co][ci]`. Writes `P`
+/// vectors at `out` (stride 32 floats: every other pixel), masked by `mask` (same stride).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn dx_blk<V: V16, const P: usize>(
+    dyp: *const f32,
+    owp: usize,
+    taps: &[(usize, usize)],
+    par: usize,
+    j0: usize,
+    wt: *const f32,
+    out: *mut f32,
+    mask: Option<*const f32>,
+) {
+    unsafe {
+        let mut acc = [V::zero(); P];
+        let mut tap = |kh: usize, ohp: usize, kw: usize, owp0: usize| {
+            let d = dyp.add((ohp * owp + owp0) * 16);
+            let wk = wt.add((kh * 3 + kw) * 256);
+            for co in 0..16 {
+                let wv = V::load(wk.add(co * 16));
+                for (p, a) in acc.iter_mut().enumerate() {
+                    *a = V::fma(V::splat(*d.add(p * 16 + co)), wv, *a);
+                }
+            }
+        };
+        for &(kh, ohp) in taps {
+            if par == 0 {
+                tap(kh, ohp, 0, j0 + 1);
+                tap(kh, ohp, 2, j0);
+            } else {
+                tap(kh, ohp, 1, j0 + 1);
+            }
+        }
+        for (p, a) in acc.iter().enumerate() {
+            let v = match mask {
+                Some(m) => a.mask_pos(V::load(m.add(p * 32))),
+                None => *a,
+            };
+            v.store(out.add(p * 32));
+        }
+    }
+}
+
+/// Input gradient of one sample whose input has 16 channels: from the zero-bordered output
+/// gradient `dyp`, writes `dx[ih][iw][ci]` at `out + ih·out_rs + iw·16` for every input pixel,
+/// multiplied by `y > 0` where `mask` (the input's own NHWC values `[h][w][16]`) is given —
+/// the ReLU backward of the layer below, fused.
+#[inline(always)]
+pub(crate) unsafe fn dx_sample<V: Blocking>(
+    g: Geom,
+    dyp: *const f32,
+    wt: *const f32,
+    out: *mut f32,
+    out_rs: usize,
+    mask: Option<*const f32>,
+) {
+    unsafe {
+        let owp = g.ow + 2;
+        for ih in 0..g.h {
+            let a = ih / 2;
+            let taps_even = [(0usize, a + 1), (2usize, a)];
+            let taps_odd = [(1usize, a + 1)];
+            let taps: &[(usize, usize)] = if ih % 2 == 0 { &taps_even } else { &taps_odd };
+            for par in 0..2 {
+                let ncol = if par == 0 { g.w.div_ceil(2) } else { g.w / 2 };
+                blocks(ncol, V::PMAX, |j0, len| {
+                    let iw = 2 * j0 + par;
+                    let o = out.add(ih * out_rs + iw * 16);
+                    let m = mask.map(|m| m.add((ih * g.w + iw) * 16));
+                    by_len!(len, |P| dx_blk::<V, P>(dyp, owp, taps, par, j0, wt, o, m))
+                });
+            }
+        }
+    }
+}

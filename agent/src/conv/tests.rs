@@ -1,0 +1,326 @@
+//! Gradient checks against candle's own conv2d: outputs and gradients (input, weight, bias)
+//! within 1e-4 on random data, for every layer shape of the network at 3×64×64 and at an odd
+//! size, batch 1 and 64, on every instruction set this CPU has.
+
+use super::*;
+use candle_core::{Device, Tensor, Var};
+use rand::{RngExt, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+
+fn rand_t(rng: &mut Pcg64Mcg, shape: &[usize], scale: f32) -> Tensor {
+    let n: usize = shape.iter().product();
+    let v: Vec<f32> = (0..n)
+        .map(|_| rng.random_range(-1.0f32..1.0) * scale)
+        .collect();
+    Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+}
+
+fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+    assert_eq!(a.dims(), b.dims());
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
+/// Max |a-b| relative to max(1, max |b|): 1e-4 absolute for values of order one.
+fn rel_diff(a: &Tensor, b: &Tensor) -> f32 {
+    let m = b
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    max_diff(a, b) / m.max(1.0)
+}
+
+fn min_abs(t: &Tensor) -> f32 {
+    t.abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .min(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
+/// A ReLU input within rounding of zero makes the two implementations' masks disagree there,
+/// a legitimate tie that changes a gradient by O(1): random data is redrawn until every
+/// pre-activation is at least this far from zero.
+const TIE: f32 = 1e-6;
+
+fn isas() -> Vec<Isa> {
+    let mut v = vec![Isa::Portable];
+    match detected_isa() {
+        Isa::Avx512 => v.extend([Isa::Avx2, Isa::Avx512]),
+        Isa::Avx2 => v.push(Isa::Avx2),
+        Isa::Portable => {}
+    }
+    v
+}
+
+// Tests that force an ISA must not run concurrently with each other.
+static ISA_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// The layer shapes of the paper's encoder on a c×h×w image: (c_in, h, w) of each layer.
+fn layer_shapes(c: usize, mut h: usize, mut w: usize) -> Vec<(usize, usize, usize)> {
+    let mut v = Vec::new();
+    let mut ci = c;
+    for _ in 0..4 {
+        v.push((ci, h, w));
+        h = out_dim(h);
+        w = out_dim(w);
+        ci = 16;
+    }
+    v
+}
+
+/// One layer, both dim orders, with and without ReLU, input gradient on or off.
+fn check_layer(seed: u64, n: usize, c: usize, h: usize, w: usize, spec: Spec, need_dx: bool) {
+    let (x0, w0, b0, gy) = (0..100)
+        .map(|t| {
+            let mut rng = Pcg64Mcg::seed_from_u64(seed + 7919 * t);
+            let x0 = rand_t(&mut rng, &[n, c, h, w], 1.0);
+            let w0 = rand_t(&mut rng, &[16, c, 3, 3], 0.3);
+            let b0 = rand_t(&mut rng, &[16], 0.3);
+            let gy = rand_t(&mut rng, &[n, 16, out_dim(h), out_dim(w)], 1.0);
+            (x0, w0, b0, gy)
+        })
+        .find(|(x, w, b, _)| !spec.relu || min_abs(&reference_conv3x3s2(x, w, b).unwrap()) >= TIE)
+        .expect("data without ReLU ties");
+
+    // reference
+    let xr = Var::from_tensor(&x0).unwrap();
+    let wr = Var::from_tensor(&w0).unwrap();
+    let br = Var::from_tensor(&b0).unwrap();
+    let mut yr = reference_conv3x3s2(xr.as_tensor(), wr.as_tensor(), br.as_tensor()).unwrap();
+    if spec.relu {
+        yr = yr.relu().unwrap();
+    }
+    let gr = (&yr * &gy).unwrap().sum_all().unwrap().backward().unwrap();
+
+    // ours, in the requested dim orders
+    let xv = Var::from_tensor(&match spec.input {
+        Order::Nchw => x0.clone(),
+        Order::Nhwc => x0.permute((0, 2, 3, 1)).unwrap().contiguous().unwrap(),
+    })
+    .unwrap();
+    let xin = if need_dx {
+        xv.as_tensor().clone()
+    } else {
+        xv.as_tensor().detach()
+    };
+    let wv = Var::from_tensor(&w0).unwrap();
+    let bv = Var::from_tensor(&b0).unwrap();
+    let y = conv3x3s2_with(&xin, wv.as_tensor(), bv.as_tensor(), spec).unwrap();
+    let y_nchw = match spec.output {
+        Order::Nchw => y.clone(),
+        Order::Nhwc => y.permute((0, 3, 1, 2)).unwrap(),
+    };
+    let what = format!("n={n} c={c} {h}×{w} {spec:?} dx={need_dx}");
+    assert!(
+        rel_diff(&y_nchw, &yr) < 1e-4,
+        "forward {what}: {}",
+        rel_diff(&y_nchw, &yr)
+    );
+    let g = (&y_nchw * &gy)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    let dw = g.get(wv.as_tensor()).expect("weight grad");
+    let db = g.get(bv.as_tensor()).expect("bias grad");
+    assert!(
+        rel_diff(dw, gr.get(wr.as_tensor()).unwrap()) < 1e-4,
+        "dw {what}"
+    );
+    assert!(
+        rel_diff(db, gr.get(br.as_tensor()).unwrap()) < 1e-4,
+        "db {what}"
+    );
+    match g.get(xv.as_tensor()) {
+        Some(dx) => {
+            assert!(need_dx, "input gradient computed though not needed: {what}");
+            let dx = match spec.input {
+                Order::Nchw => dx.clone(),
+                Order::Nhwc => dx.permute((0, 3, 1, 2)).unwrap(),
+            };
+            assert!(
+                rel_diff(&dx, gr.get(xr.as_tensor()).unwrap()) < 1e-4,
+                "dx {what}"
+            );
+        }
+        None => assert!(!need_dx, "no input gradient: {what}"),
+    }
+}
+
+#[test]
+fn every_layer_matches_candle_conv2d() {
+    let _g = ISA_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    for isa in isas() {
+        force_isa(Some(isa));
+        for (c0, h0, w0) in [(3, 64, 64), (3, 37, 53)] {
+            for (l, (c, h, w)) in layer_shapes(c0, h0, w0).into_iter().enumerate() {
+                for n in [1, 64] {
+                    let seed = (l * 100 + n + h0) as u64;
+                    // the network's way: NCHW image in (no input gradient), NHWC between layers
+                    let spec = Spec {
+                        input: if l == 0 { Order::Nchw } else { Order::Nhwc },
+                        output: Order::Nhwc,
+                        relu: true,
+                    };
+                    check_layer(seed, n, c, h, w, spec, l > 0);
+                    // the plain NCHW API, input gradient always
+                    check_layer(seed + 1, n, c, h, w, Spec::default(), true);
+                }
+            }
+        }
+    }
+    force_isa(None);
+}
+
+#[test]
+fn orders_relu_and_odd_sizes_match() {
+    let _g = ISA_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    for isa in isas() {
+        force_isa(Some(isa));
+        for (c, h, w) in [(16, 3, 3), (16, 4, 5), (3, 9, 8), (1, 11, 7), (5, 6, 13)] {
+            for input in [Order::Nchw, Order::Nhwc] {
+                for output in [Order::Nchw, Order::Nhwc] {
+                    for relu in [false, true] {
+                        for dx in [false, true] {
+                            check_layer(
+                                7,
+                                3,
+                                c,
+                                h,
+                                w,
+                                Spec {
+                                    input,
+                                    output,
+                                    relu,
+                                },
+                                dx,
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+    force_isa(None);
+}
+
+#[test]
+fn stack_matches_candle_encoder() {
+    let _g = ISA_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    for isa in isas() {
+        force_isa(Some(isa));
+        for (c, h, w) in [(3, 64, 64), (3, 37, 53), (1, 31, 40)] {
+            for n in [1, 64] {
+                for need_dx in [false, true] {
+                    let (mut rng, x0, params) = (0..100)
+                        .map(|t| {
+                            let mut rng = Pcg64Mcg::seed_from_u64((n + h) as u64 + 7919 * t);
+                            let x0 = rand_t(&mut rng, &[n, c, h, w], 1.0);
+                            let params: Vec<(Var, Var)> = layer_shapes(c, h, w)
+                                .iter()
+                                .map(|&(ci, _, _)| {
+                                    (
+                                        Var::from_tensor(&rand_t(&mut rng, &[16, ci, 3, 3], 0.4))
+                                            .unwrap(),
+                                        Var::from_tensor(&rand_t(&mut rng, &[16], 0.1)).unwrap(),
+                                    )
+                                })
+                                .collect();
+                            (rng, x0, params)
+                        })
+                        .find(|(_, x0, params)| {
+                            let mut y = x0.clone();
+                            params.iter().all(|(w, b)| {
+                                let pre =
+                                    reference_conv3x3s2(&y, w.as_tensor(), b.as_tensor()).unwrap();
+                                y = pre.relu().unwrap();
+                                min_abs(&pre) >= TIE
+                            })
+                        })
+                        .expect("data without ReLU ties");
+                    let xv = Var::from_tensor(&x0).unwrap();
+                    let x = if need_dx {
+                        xv.as_tensor().clone()
+                    } else {
+                        xv.as_tensor().detach()
+                    };
+                    let mut yr = x.clone();
+                    for (wv, bv) in &params {
+                        yr = reference_conv3x3s2(&yr, wv.as_tensor(), bv.as_tensor())
+                            .unwrap()
+                            .relu()
+                            .unwrap();
+                    }
+                    let yr = yr.flatten_from(1).unwrap();
+                    let layers: Vec<(&Tensor, &Tensor)> = params
+                        .iter()
+                        .map(|(w, b)| (w.as_tensor(), b.as_tensor()))
+                        .collect();
+                    let y = conv_stack(&x, &layers).unwrap();
+                    let what = format!("{isa:?} n={n} {c}×{h}×{w} dx={need_dx}");
+                    assert!(rel_diff(&y, &yr) < 1e-4, "forward {what}");
+                    let gy = rand_t(&mut rng, y.dims(), 1.0);
+                    let gr = (&yr * &gy).unwrap().sum_all().unwrap().backward().unwrap();
+                    let g = (&y * &gy).unwrap().sum_all().unwrap().backward().unwrap();
+                    for (l, (wv, bv)) in params.iter().enumerate() {
+                        let dw = g.get(wv.as_tensor()).unwrap();
+                        let db = g.get(bv.as_tensor()).unwrap();
+                        let e = rel_diff(dw, gr.get(wv.as_tensor()).unwrap());
+                        assert!(e < 1e-4, "dw layer {l} {what}: {e}");
+                        let e = rel_diff(db, gr.get(bv.as_tensor()).unwrap());
+                        assert!(e < 1e-4, "db layer {l} {what}: {e}");
+                    }
+                    match g.get(xv.as_tensor()) {
+                        Some(dx) => {
+                            assert!(need_dx);
+                            assert!(
+                                rel_diff(dx, gr.get(xv.as_tensor()).unwrap()) < 1e-4,
+                                "dx {what}"
+                            );
+                        }
+                        None => assert!(!need_dx, "missing dx {what}"),
+                    }
+                }
+            }
+        }
+    }
+    force_isa(None);
+}
+
+#[test]
+fn no_gradient_means_no_graph() {
+    let mut rng = Pcg64Mcg::seed_from_u64(1);
+    let x = rand_t(&mut rng, &[2, 3, 9, 9], 1.0);
+    let w = rand_t(&mut rng, &[16, 3, 3, 3], 1.0);
+    let b = rand_t(&mut rng, &[16], 1.0);
+    assert!(!conv3x3s2(&x, &w, &b).unwrap().track_op());
+    assert!(!conv_stack(&x, &[(&w, &b)]).unwrap().track_op());
+}
+
+#[test]
+fn other_channel_counts_fall_back_to_candle() {
+    let mut rng = Pcg64Mcg::seed_from_u64(2);
+    let x = rand_t(&mut rng, &[2, 3, 9, 9], 1.0);
+    let w = rand_t(&mut rng, &[8, 3, 3, 3], 1.0);
+    let b = rand_t(&mut rng, &[8], 1.0);
+    let y = conv3x3s2(&x, &w, &b).unwrap();
+    assert!(max_diff(&y, &reference_conv3x3s2(&x, &w, &b).unwrap()) < 1e-5);
+}
