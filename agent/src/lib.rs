@@ -6,6 +6,8 @@
 //! This crate knows nothing of terminals: the console and the headless runner drive it
 //! through messages only.
 
+pub mod bench;
 pub mod conv;
+pub mod kernels;
 pub mod messages;
 pub mod summary;
