@@ -17,7 +17,10 @@ fn main() -> anyhow::Result<()> {
     let mut cfg = l2d_agent::bench::BenchConfig::default();
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
-        let mut val = || args.next().ok_or_else(|| anyhow::anyhow!("{a} needs a value"));
+        let mut val = || {
+            args.next()
+                .ok_or_else(|| anyhow::anyhow!("{a} needs a value"))
+        };
         match a.as_str() {
             "--input" | "--sizes" => sizes = val()?,
             "--threads" => threads = val()?.parse()?,
@@ -42,10 +45,14 @@ fn main() -> anyhow::Result<()> {
     // pool, and the variable candle reads on every matmul.
     // SAFETY: no other thread exists yet.
     unsafe { std::env::set_var("RAYON_NUM_THREADS", threads.to_string()) };
-    rayon::ThreadPoolBuilder::new().num_threads(threads).build_global()?;
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build_global()?;
     for size in sizes.split(',') {
         let d: Vec<usize> = size.split('x').map(str::parse).collect::<Result<_, _>>()?;
-        let [c, h, w] = d[..] else { anyhow::bail!("size {size}: expected CxHxW") };
+        let [c, h, w] = d[..] else {
+            anyhow::bail!("size {size}: expected CxHxW")
+        };
         let r = l2d_agent::bench::run((c, h, w), &cfg)?;
         println!("{}", serde_json::to_string(&r)?);
     }

@@ -38,7 +38,14 @@ pub struct BenchConfig {
 
 impl Default for BenchConfig {
     fn default() -> Self {
-        BenchConfig { steps: 250, warmup: 5, batch: 64, infer: 1000, phases: false, seed: 0 }
+        BenchConfig {
+            steps: 250,
+            warmup: 5,
+            batch: 64,
+            infer: 1000,
+            phases: false,
+            seed: 0,
+        }
     }
 }
 
@@ -111,10 +118,15 @@ impl Params {
         Ok(Params(v))
     }
     fn enc(&self) -> Vec<(&Tensor, &Tensor)> {
-        (0..4).map(|l| (&self.0[2 * l], &self.0[2 * l + 1])).collect()
+        (0..4)
+            .map(|l| (&self.0[2 * l], &self.0[2 * l + 1]))
+            .collect()
     }
     fn lin(&self, i: usize) -> Linear {
-        Linear { w: self.0[8 + 2 * i].clone(), b: self.0[9 + 2 * i].clone() }
+        Linear {
+            w: self.0[8 + 2 * i].clone(),
+            b: self.0[9 + 2 * i].clone(),
+        }
     }
     fn features(&self, x: &Tensor) -> Result<Tensor> {
         conv_stack(x, &self.enc())
@@ -145,7 +157,13 @@ impl Batch {
         let dev = Device::Cpu;
         let mut t = |shape: &[usize], lo: f32, hi: f32| -> Result<Tensor> {
             let n: usize = shape.iter().product();
-            Tensor::from_vec((0..n).map(|_| rng.random_range(lo..hi)).collect::<Vec<f32>>(), shape, &dev)
+            Tensor::from_vec(
+                (0..n)
+                    .map(|_| rng.random_range(lo..hi))
+                    .collect::<Vec<f32>>(),
+                shape,
+                &dev,
+            )
         };
         Ok(Batch {
             obs: t(&[b, c, h, w], 0.0, 1.0)?,
@@ -182,10 +200,22 @@ impl Agent {
         }
         let feat = 16 * oh * ow;
         let init = Params::init(&mut rng, c, feat)?;
-        let vars = init.0.iter().map(Var::from_tensor).collect::<Result<Vec<_>>>()?;
+        let vars = init
+            .0
+            .iter()
+            .map(Var::from_tensor)
+            .collect::<Result<Vec<_>>>()?;
         let online = Params(vars.iter().map(|v| v.as_tensor().clone()).collect());
-        let target = Params(init.0.iter().map(|t| t.copy()).collect::<Result<Vec<_>>>()?);
-        let cfg = AdamConfig { clip_norm: Some(10.0), ..AdamConfig::default() };
+        let target = Params(
+            init.0
+                .iter()
+                .map(|t| t.copy())
+                .collect::<Result<Vec<_>>>()?,
+        );
+        let cfg = AdamConfig {
+            clip_norm: Some(10.0),
+            ..AdamConfig::default()
+        };
         // encoder + critic, and the actor
         let critic_vars = (0..8).chain(12..16).map(|i| vars[i].clone()).collect();
         let actor_vars = (8..12).map(|i| vars[i].clone()).collect();
@@ -256,7 +286,9 @@ impl Agent {
     }
 
     fn act_with(&self, p: &Params, x: &Tensor, sc: &Tensor) -> Result<Vec<f32>> {
-        p.actor(&p.features(x)?, sc)?.flatten_all()?.to_vec1::<f32>()
+        p.actor(&p.features(x)?, sc)?
+            .flatten_all()?
+            .to_vec1::<f32>()
     }
 }
 
@@ -266,14 +298,20 @@ fn median(mut v: Vec<f64>) -> f64 {
     if n == 0 {
         return f64::NAN;
     }
-    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
 }
 
 /// Runs the full benchmark for `c × h × w` images: training steps, then batch-1 inference.
 pub fn run(input: (usize, usize, usize), cfg: &BenchConfig) -> Result<BenchReport> {
     let mut agent = Agent::new(cfg.seed, input)?;
     let mut rng = Pcg64Mcg::seed_from_u64(cfg.seed ^ 0x5eed);
-    let batches = (0..4).map(|_| Batch::random(&mut rng, cfg.batch, input)).collect::<Result<Vec<_>>>()?;
+    let batches = (0..4)
+        .map(|_| Batch::random(&mut rng, cfg.batch, input))
+        .collect::<Result<Vec<_>>>()?;
     for i in 0..cfg.warmup {
         agent.step(&batches[i % 4], None)?;
     }
@@ -301,11 +339,23 @@ pub fn run(input: (usize, usize, usize), cfg: &BenchConfig) -> Result<BenchRepor
     })
 }
 
-fn infer(agent: &Agent, rng: &mut Pcg64Mcg, (c, h, w): (usize, usize, usize), n: usize) -> Result<f64> {
+fn infer(
+    agent: &Agent,
+    rng: &mut Pcg64Mcg,
+    (c, h, w): (usize, usize, usize),
+    n: usize,
+) -> Result<f64> {
     let dev = Device::Cpu;
     let x: Vec<f32> = (0..c * h * w).map(|_| rng.random_range(0.0..1.0)).collect();
     let x = Tensor::from_vec(x, (1, c, h, w), &dev)?;
-    let sc = Tensor::from_vec(vec![rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0)], (1, 2), &dev)?;
+    let sc = Tensor::from_vec(
+        vec![
+            rng.random_range(-1.0f32..1.0),
+            rng.random_range(-1.0f32..1.0),
+        ],
+        (1, 2),
+        &dev,
+    )?;
     let p = Params(agent.vars.iter().map(|v| v.as_tensor().detach()).collect());
     let mut ts = Vec::with_capacity(n);
     for i in 0..n + 50 {
@@ -322,7 +372,10 @@ fn infer(agent: &Agent, rng: &mut Pcg64Mcg, (c, h, w): (usize, usize, usize), n:
 /// Seconds for 250 optimisation steps at batch 64 (after 5 warm-up steps) on `c × h × w`
 /// images — the figure to compare with PyTorch's `train_s`.
 pub fn optimise_250(input: (usize, usize, usize)) -> Result<f64> {
-    let cfg = BenchConfig { infer: 0, ..BenchConfig::default() };
+    let cfg = BenchConfig {
+        infer: 0,
+        ..BenchConfig::default()
+    };
     Ok(run(input, &cfg)?.train_s)
 }
 
@@ -350,7 +403,12 @@ mod tests {
         }
         assert!(last.iter().all(|l| l.is_finite()));
         assert!(last[0] < first[0], "critic loss {} → {}", first[0], last[0]);
-        let a = agent.act(&b.obs.narrow(0, 0, 1).unwrap(), &b.sc.narrow(0, 0, 1).unwrap()).unwrap();
+        let a = agent
+            .act(
+                &b.obs.narrow(0, 0, 1).unwrap(),
+                &b.sc.narrow(0, 0, 1).unwrap(),
+            )
+            .unwrap();
         assert_eq!(a.len(), 2);
         assert!(a.iter().all(|x| x.abs() <= 1.0));
     }

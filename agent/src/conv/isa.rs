@@ -1,6 +1,6 @@
 //! Runtime choice of the instruction set: AVX-512F, else AVX2+FMA, else the portable code.
-//! Each kernel of `kern.rs` is instantiated here once per ISA inside a function compiled with
-//! that ISA's `#[target_feature]`, so the build needs no `-C target-cpu` and runs anywhere.
+//! `kern.rs` instantiates each kernel once per ISA with that ISA's `#[target_feature]`, so the
+//! build needs no `-C target-cpu` and runs anywhere; this module picks one at run time.
 
 use super::kern::{self, Geom, InKind};
 use std::sync::OnceLock;
@@ -68,8 +68,7 @@ fn supported(i: Isa) -> bool {
     }
 }
 
-/// Generates a safe-to-call-given-valid-pointers dispatcher `$name(isa, args)` over the
-/// three instantiations of `kern::$kern`.
+/// Generates a dispatcher `$name(isa, args)` over the three instantiations of `$kern`.
 macro_rules! dispatch {
     ($name:ident => $kern:ident ( $($a:ident : $t:ty),* )) => {
         /// Runs the kernel of the same name in `kern.rs` on `isa`.
@@ -78,26 +77,15 @@ macro_rules! dispatch {
         /// Pointers must be valid as the kernel documents; `isa` must be supported.
         #[allow(clippy::too_many_arguments)]
         pub(crate) unsafe fn $name(isa: Isa, $($a: $t),*) {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f")]
-                #[allow(clippy::too_many_arguments)]
-                unsafe fn avx512($($a: $t),*) {
-                    unsafe { kern::$kern::<super::simd::Avx512>($($a),*) }
-                }
-                #[target_feature(enable = "avx2,fma")]
-                #[allow(clippy::too_many_arguments)]
-                unsafe fn avx2($($a: $t),*) {
-                    unsafe { kern::$kern::<super::simd::Avx2>($($a),*) }
-                }
+            unsafe {
                 match isa {
-                    Isa::Avx512 => return unsafe { avx512($($a),*) },
-                    Isa::Avx2 => return unsafe { avx2($($a),*) },
-                    Isa::Portable => {}
+                    #[cfg(target_arch = "x86_64")]
+                    Isa::Avx512 => kern::avx512::$kern($($a),*),
+                    #[cfg(target_arch = "x86_64")]
+                    Isa::Avx2 => kern::avx2::$kern($($a),*),
+                    _ => kern::portable::$kern($($a),*),
                 }
             }
-            let _ = isa;
-            unsafe { kern::$kern::<super::simd::Portable>($($a),*) }
         }
     };
 }

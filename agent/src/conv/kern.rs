@@ -1,31 +1,12 @@
-//! The convolution kernels for one sample, generic over the vector type [`V16`]: forward,
+//! The convolution kernels for one sample, for a 16-lane vector type (`simd.rs`): forward,
 //! weight gradient and input gradient of a 3×3, stride-2, unpadded convolution with 16 output
 //! channels. Activations are NHWC with the 16 channels of a pixel in one vector; the input of
 //! the first layer may instead be planar (NCHW, unit stride along a row), read in place.
 //!
-//! Everything is `#[inline(always)]` so that `isa.rs` can instantiate it inside functions
-//! compiled with AVX-512 or AVX2 enabled. Pointers are raw: the callers in `op.rs` and
+//! The kernels are written once, in the macro `kernels!`, and instantiated in the modules
+//! [`avx512`], [`avx2`] and [`portable`] with that vector type and every function compiled with
+//! its `#[target_feature]`, so all of it inlines into straight vector code. Pointers are raw: the callers in `op.rs` and
 //! `stack.rs` check every shape before calling, and each function says what it reads/writes.
-
-use super::simd::V16;
-
-/// Block sizes (output pixels computed together, each in its own accumulator).
-pub(crate) trait Blocking: V16 {
-    /// The largest block the ISA's register file holds.
-    const PMAX: usize;
-}
-
-impl Blocking for super::simd::Portable {
-    const PMAX: usize = 2;
-}
-#[cfg(target_arch = "x86_64")]
-impl Blocking for super::simd::Avx2 {
-    const PMAX: usize = 6;
-}
-#[cfg(target_arch = "x86_64")]
-impl Blocking for super::simd::Avx512 {
-    const PMAX: usize = 16;
-}
 
 /// Calls `$body` with the const `$P` set to the runtime value `$len` (1..=16).
 macro_rules! by_len {
@@ -143,25 +124,23 @@ impl Geom {
     }
 }
 
-/// Splits `n` items into `ceil(n / pmax)` blocks whose lengths differ by at most one and calls
-/// `f(start, len)` for each.
-#[inline(always)]
-fn blocks(n: usize, pmax: usize, mut f: impl FnMut(usize, usize)) {
-    let nb = n.div_ceil(pmax);
-    let mut start = 0;
-    for b in 0..nb {
-        let len = (n - start).div_ceil(nb - b);
-        f(start, len);
-        start += len;
-    }
-}
+/// Defines the kernels for vector type `$V` with blocks of up to `$pmax` pixels, every function
+/// compiled with target feature `$feat` when given.
+macro_rules! kernels {
+    ($V:ty, $pmax:expr $(, $feat:literal)?) => {
+
+use super::{Geom, InKind};
+type V = $V;
+/// The largest block of pixels computed at once (accumulators in registers).
+const PMAX: usize = $pmax;
 
 // ---------------------------------------------------------------- forward
 
 /// `P` output pixels of one row, NHWC16 input. `x` points at input (2·oh, 2·ow0, 0); `wp` is
 /// packed `[(kh·3+kw)·16+ci][co]`; writes `P` pixels of 16 floats at `out` (stride 16).
-#[inline(always)]
-unsafe fn fwd_nhwc16_blk<V: V16, const P: usize>(
+$( #[target_feature(enable = $feat)] )?
+#[inline]
+unsafe fn fwd_nhwc16_blk<const P: usize>(
     x: *const f32,
     sh: usize,
     wp: *const f32,
@@ -193,9 +172,10 @@ unsafe fn fwd_nhwc16_blk<V: V16, const P: usize>(
 
 /// `P` output pixels of one row, planar input. `x` points at input (ci 0, 2·oh, 2·ow0); `wp`
 /// is packed `[(ci·3+kh)·3+kw][co]`.
-#[inline(always)]
+$( #[target_feature(enable = $feat)] )?
+#[inline]
 #[allow(clippy::too_many_arguments)]
-unsafe fn fwd_planar_blk<V: V16, const P: usize>(
+unsafe fn fwd_planar_blk<const P: usize>(
     x: *const f32,
     c: usize,
     sc: usize,
@@ -227,9 +207,10 @@ unsafe fn fwd_planar_blk<V: V16, const P: usize>(
 
 /// Forward of one sample: reads the input at `x` (layout `kind`), writes the NHWC output
 /// `[oh][ow][16]` at `out`, with bias and optionally the ReLU.
-#[inline(always)]
+$( #[target_feature(enable = $feat)] )?
+#[inline]
 #[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn fwd_sample<V: Blocking>(
+pub unsafe fn fwd_sample(
     x: *const f32,
     kind: InKind,
     g: Geom,
@@ -241,21 +222,23 @@ pub(crate) unsafe fn fwd_sample<V: Blocking>(
     unsafe {
         let b = V::load(bias);
         for oh in 0..g.oh {
-            blocks(g.ow, V::PMAX, |ow0, len| {
+            let nb = g.ow.div_ceil(PMAX);
+            let mut ow0 = 0;
+            for bi in 0..nb {
+                let len = (g.ow - ow0).div_ceil(nb - bi);
                 let o = out.add((oh * g.ow + ow0) * 16);
                 match kind {
                     InKind::Nhwc16 { sh } => {
                         let xr = x.add(2 * oh * sh + 2 * ow0 * 16);
-                        by_len!(len, |P| fwd_nhwc16_blk::<V, P>(xr, sh, wp, b, o, relu))
+                        by_len!(len, |P| fwd_nhwc16_blk::<P>(xr, sh, wp, b, o, relu))
                     }
                     InKind::Planar { c, sc, sh } => {
                         let xr = x.add(2 * oh * sh + 2 * ow0);
-                        by_len!(len, |P| fwd_planar_blk::<V, P>(
-                            xr, c, sc, sh, wp, b, o, relu
-                        ))
+                        by_len!(len, |P| fwd_planar_blk::<P>(xr, c, sc, sh, wp, b, o, relu))
                     }
                 }
-            });
+                ow0 += len;
+            }
         }
     }
 }
@@ -265,8 +248,9 @@ pub(crate) unsafe fn fwd_sample<V: Blocking>(
 /// Accumulates one sample's weight and bias gradients: `dw[k][co] += Σ x_patch[k] · dy[co]`
 /// (same packed `k` order as the forward's weights) and `db[co] += Σ dy[co]`. `dyp` is the
 /// zero-bordered, already ReLU-masked NHWC output gradient `[(oh+2)][(ow+2)][16]`.
-#[inline(always)]
-pub(crate) unsafe fn dw_sample<V: V16>(
+$( #[target_feature(enable = $feat)] )?
+#[inline]
+pub unsafe fn dw_sample(
     x: *const f32,
     kind: InKind,
     g: Geom,
@@ -351,13 +335,28 @@ pub(crate) unsafe fn dw_sample<V: V16>(
 
 // ---------------------------------------------------------------- input gradient
 
+/// One kernel tap of the input gradient: `acc[p] += Σ_co d[p·16 + co] · wk[co]`.
+$( #[target_feature(enable = $feat)] )?
+#[inline]
+unsafe fn dx_tap<const P: usize>(acc: &mut [V; P], d: *const f32, wk: *const f32) {
+    unsafe {
+        for co in 0..16 {
+            let wv = V::load(wk.add(co * 16));
+            for (p, a) in acc.iter_mut().enumerate() {
+                *a = V::fma(V::splat(*d.add(p * 16 + co)), wv, *a);
+            }
+        }
+    }
+}
+
 /// `P` input pixels of one row and one column parity: `dyp` zero-bordered output gradient,
 /// `owp` its padded width; `taps` the (kh, padded output row) pairs of this input row; the
 /// first input column is `2·j0 + par`. `wt` is packed `[(kh·3+kw)·16+co][ci]`. Writes `P`
 /// vectors at `out` (stride 32 floats: every other pixel), masked by `mask` (same stride).
-#[inline(always)]
+$( #[target_feature(enable = $feat)] )?
+#[inline]
 #[allow(clippy::too_many_arguments)]
-unsafe fn dx_blk<V: V16, const P: usize>(
+unsafe fn dx_blk<const P: usize>(
     dyp: *const f32,
     owp: usize,
     taps: &[(usize, usize)],
@@ -369,22 +368,12 @@ unsafe fn dx_blk<V: V16, const P: usize>(
 ) {
     unsafe {
         let mut acc = [V::zero(); P];
-        let mut tap = |kh: usize, ohp: usize, kw: usize, owp0: usize| {
-            let d = dyp.add((ohp * owp + owp0) * 16);
-            let wk = wt.add((kh * 3 + kw) * 256);
-            for co in 0..16 {
-                let wv = V::load(wk.add(co * 16));
-                for (p, a) in acc.iter_mut().enumerate() {
-                    *a = V::fma(V::splat(*d.add(p * 16 + co)), wv, *a);
-                }
-            }
-        };
         for &(kh, ohp) in taps {
             if par == 0 {
-                tap(kh, ohp, 0, j0 + 1);
-                tap(kh, ohp, 2, j0);
+                dx_tap::<P>(&mut acc, dyp.add((ohp * owp + j0 + 1) * 16), wt.add(kh * 3 * 256));
+                dx_tap::<P>(&mut acc, dyp.add((ohp * owp + j0) * 16), wt.add((kh * 3 + 2) * 256));
             } else {
-                tap(kh, ohp, 1, j0 + 1);
+                dx_tap::<P>(&mut acc, dyp.add((ohp * owp + j0 + 1) * 16), wt.add((kh * 3 + 1) * 256));
             }
         }
         for (p, a) in acc.iter().enumerate() {
@@ -401,8 +390,9 @@ unsafe fn dx_blk<V: V16, const P: usize>(
 /// gradient `dyp`, writes `dx[ih][iw][ci]` at `out + ih·out_rs + iw·16` for every input pixel,
 /// multiplied by `y > 0` where `mask` (the input's own NHWC values `[h][w][16]`) is given —
 /// the ReLU backward of the layer below, fused.
-#[inline(always)]
-pub(crate) unsafe fn dx_sample<V: Blocking>(
+$( #[target_feature(enable = $feat)] )?
+#[inline]
+pub unsafe fn dx_sample(
     g: Geom,
     dyp: *const f32,
     wt: *const f32,
@@ -419,13 +409,37 @@ pub(crate) unsafe fn dx_sample<V: Blocking>(
             let taps: &[(usize, usize)] = if ih % 2 == 0 { &taps_even } else { &taps_odd };
             for par in 0..2 {
                 let ncol = if par == 0 { g.w.div_ceil(2) } else { g.w / 2 };
-                blocks(ncol, V::PMAX, |j0, len| {
+                let nb = ncol.div_ceil(PMAX);
+                let mut j0 = 0;
+                for bi in 0..nb {
+                    let len = (ncol - j0).div_ceil(nb - bi);
                     let iw = 2 * j0 + par;
                     let o = out.add(ih * out_rs + iw * 16);
                     let m = mask.map(|m| m.add((ih * g.w + iw) * 16));
-                    by_len!(len, |P| dx_blk::<V, P>(dyp, owp, taps, par, j0, wt, o, m))
-                });
+                    by_len!(len, |P| dx_blk::<P>(dyp, owp, taps, par, j0, wt, o, m));
+                    j0 += len;
+                }
             }
         }
     }
+}
+
+    };
+}
+
+/// AVX-512F kernels.
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod avx512 {
+    kernels!(super::super::simd::Avx512, 16, "avx512f");
+}
+
+/// AVX2 + FMA kernels.
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod avx2 {
+    kernels!(super::super::simd::Avx2, 6, "avx2,fma");
+}
+
+/// Portable kernels for the baseline target.
+pub(crate) mod portable {
+    kernels!(super::super::simd::Portable, 2);
 }

@@ -1,73 +1,67 @@
 //! A 16-lane f32 vector, the unit every convolution kernel computes in: one vector holds the
 //! 16 channels of one pixel. Three implementations: AVX-512F (one `__m512`), AVX2+FMA (two
 //! `__m256`) and a portable array the compiler vectorises for the baseline target. The
-//! kernels are generic over [`V16`] and instantiated once per implementation inside a
-//! `#[target_feature]` function (see `isa.rs`), so every method here is `#[inline(always)]`.
+//! kernels (`kern.rs`) are instantiated once per type with every function carrying the same
+//! `#[target_feature]`, so that the whole loop nest inlines into straight vector code.
 
-/// 16 f32 lanes. All methods are `unsafe`: the caller guarantees that the CPU has the
-/// implementation's features and that pointers are valid for 16 floats (`load`/`store`).
-pub(crate) trait V16: Copy {
-    /// All lanes zero.
-    unsafe fn zero() -> Self;
-    /// All lanes `x`.
-    unsafe fn splat(x: f32) -> Self;
-    /// Loads 16 floats (unaligned).
-    unsafe fn load(p: *const f32) -> Self;
-    /// Stores 16 floats (unaligned).
-    unsafe fn store(self, p: *mut f32);
-    /// `a * b + c` (fused where the ISA has FMA).
-    unsafe fn fma(a: Self, b: Self, c: Self) -> Self;
-    /// `a + b`.
-    unsafe fn add(a: Self, b: Self) -> Self;
-    /// `max(self, 0)`.
-    unsafe fn relu(self) -> Self;
-    /// `self` where `y > 0`, else 0 (the ReLU's backward, given its output `y`).
-    unsafe fn mask_pos(self, y: Self) -> Self;
-}
+// Each type has the same inherent methods (no trait: trait methods cannot carry
+// `#[target_feature]`, and without it the intrinsics are not inlined into the kernels):
+// zero, splat (all lanes x), load / store (16 floats, unaligned), fma (a·b + c, fused where
+// the ISA has FMA), add, relu (max(x, 0)), mask_pos (x where y > 0, else 0: the ReLU's
+// backward given its output y). All are `unsafe`: the caller guarantees the CPU features
+// and that pointers are valid for 16 floats.
 
 #[cfg(target_arch = "x86_64")]
 pub(crate) use x86::{Avx2, Avx512};
 
 #[cfg(target_arch = "x86_64")]
+#[allow(unused_unsafe)] // most intrinsics are safe inside #[target_feature] functions
 mod x86 {
-    use super::V16;
     use std::arch::x86_64::*;
 
     /// One AVX-512 register.
     #[derive(Clone, Copy)]
     pub(crate) struct Avx512(__m512);
 
-    impl V16 for Avx512 {
-        #[inline(always)]
-        unsafe fn zero() -> Self {
+    impl Avx512 {
+        #[inline]
+        #[target_feature(enable = "avx512f")]
+        pub(crate) unsafe fn zero() -> Self {
             unsafe { Avx512(_mm512_setzero_ps()) }
         }
-        #[inline(always)]
-        unsafe fn splat(x: f32) -> Self {
+        #[inline]
+        #[target_feature(enable = "avx512f")]
+        pub(crate) unsafe fn splat(x: f32) -> Self {
             unsafe { Avx512(_mm512_set1_ps(x)) }
         }
-        #[inline(always)]
-        unsafe fn load(p: *const f32) -> Self {
+        #[inline]
+        #[target_feature(enable = "avx512f")]
+        pub(crate) unsafe fn load(p: *const f32) -> Self {
             unsafe { Avx512(_mm512_loadu_ps(p)) }
         }
-        #[inline(always)]
-        unsafe fn store(self, p: *mut f32) {
+        #[inline]
+        #[target_feature(enable = "avx512f")]
+        pub(crate) unsafe fn store(self, p: *mut f32) {
             unsafe { _mm512_storeu_ps(p, self.0) }
         }
-        #[inline(always)]
-        unsafe fn fma(a: Self, b: Self, c: Self) -> Self {
+        #[inline]
+        #[target_feature(enable = "avx512f")]
+        pub(crate) unsafe fn fma(a: Self, b: Self, c: Self) -> Self {
             unsafe { Avx512(_mm512_fmadd_ps(a.0, b.0, c.0)) }
         }
-        #[inline(always)]
-        unsafe fn add(a: Self, b: Self) -> Self {
+        #[inline]
+        #[target_feature(enable = "avx512f")]
+        pub(crate) unsafe fn add(a: Self, b: Self) -> Self {
             unsafe { Avx512(_mm512_add_ps(a.0, b.0)) }
         }
-        #[inline(always)]
-        unsafe fn relu(self) -> Self {
+        #[inline]
+        #[target_feature(enable = "avx512f")]
+        pub(crate) unsafe fn relu(self) -> Self {
             unsafe { Avx512(_mm512_max_ps(self.0, _mm512_setzero_ps())) }
         }
-        #[inline(always)]
-        unsafe fn mask_pos(self, y: Self) -> Self {
+        #[inline]
+        #[target_feature(enable = "avx512f")]
+        pub(crate) unsafe fn mask_pos(self, y: Self) -> Self {
             unsafe {
                 let m = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(y.0, _mm512_setzero_ps());
                 Avx512(_mm512_maskz_mov_ps(m, self.0))
@@ -79,31 +73,36 @@ mod x86 {
     #[derive(Clone, Copy)]
     pub(crate) struct Avx2(__m256, __m256);
 
-    impl V16 for Avx2 {
-        #[inline(always)]
-        unsafe fn zero() -> Self {
+    impl Avx2 {
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        pub(crate) unsafe fn zero() -> Self {
             unsafe { Avx2(_mm256_setzero_ps(), _mm256_setzero_ps()) }
         }
-        #[inline(always)]
-        unsafe fn splat(x: f32) -> Self {
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        pub(crate) unsafe fn splat(x: f32) -> Self {
             unsafe {
                 let v = _mm256_set1_ps(x);
                 Avx2(v, v)
             }
         }
-        #[inline(always)]
-        unsafe fn load(p: *const f32) -> Self {
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        pub(crate) unsafe fn load(p: *const f32) -> Self {
             unsafe { Avx2(_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8))) }
         }
-        #[inline(always)]
-        unsafe fn store(self, p: *mut f32) {
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        pub(crate) unsafe fn store(self, p: *mut f32) {
             unsafe {
                 _mm256_storeu_ps(p, self.0);
                 _mm256_storeu_ps(p.add(8), self.1);
             }
         }
-        #[inline(always)]
-        unsafe fn fma(a: Self, b: Self, c: Self) -> Self {
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        pub(crate) unsafe fn fma(a: Self, b: Self, c: Self) -> Self {
             unsafe {
                 Avx2(
                     _mm256_fmadd_ps(a.0, b.0, c.0),
@@ -111,19 +110,22 @@ mod x86 {
                 )
             }
         }
-        #[inline(always)]
-        unsafe fn add(a: Self, b: Self) -> Self {
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        pub(crate) unsafe fn add(a: Self, b: Self) -> Self {
             unsafe { Avx2(_mm256_add_ps(a.0, b.0), _mm256_add_ps(a.1, b.1)) }
         }
-        #[inline(always)]
-        unsafe fn relu(self) -> Self {
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        pub(crate) unsafe fn relu(self) -> Self {
             unsafe {
                 let z = _mm256_setzero_ps();
                 Avx2(_mm256_max_ps(self.0, z), _mm256_max_ps(self.1, z))
             }
         }
-        #[inline(always)]
-        unsafe fn mask_pos(self, y: Self) -> Self {
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        pub(crate) unsafe fn mask_pos(self, y: Self) -> Self {
             unsafe {
                 let z = _mm256_setzero_ps();
                 Avx2(
@@ -139,25 +141,25 @@ mod x86 {
 #[derive(Clone, Copy)]
 pub(crate) struct Portable([f32; 16]);
 
-impl V16 for Portable {
+impl Portable {
     #[inline(always)]
-    unsafe fn zero() -> Self {
+    pub(crate) unsafe fn zero() -> Self {
         Portable([0.0; 16])
     }
     #[inline(always)]
-    unsafe fn splat(x: f32) -> Self {
+    pub(crate) unsafe fn splat(x: f32) -> Self {
         Portable([x; 16])
     }
     #[inline(always)]
-    unsafe fn load(p: *const f32) -> Self {
+    pub(crate) unsafe fn load(p: *const f32) -> Self {
         unsafe { Portable(std::ptr::read_unaligned(p as *const [f32; 16])) }
     }
     #[inline(always)]
-    unsafe fn store(self, p: *mut f32) {
+    pub(crate) unsafe fn store(self, p: *mut f32) {
         unsafe { std::ptr::write_unaligned(p as *mut [f32; 16], self.0) }
     }
     #[inline(always)]
-    unsafe fn fma(a: Self, b: Self, c: Self) -> Self {
+    pub(crate) unsafe fn fma(a: Self, b: Self, c: Self) -> Self {
         let mut r = c.0;
         for i in 0..16 {
             r[i] += a.0[i] * b.0[i];
@@ -165,7 +167,7 @@ impl V16 for Portable {
         Portable(r)
     }
     #[inline(always)]
-    unsafe fn add(a: Self, b: Self) -> Self {
+    pub(crate) unsafe fn add(a: Self, b: Self) -> Self {
         let mut r = a.0;
         for i in 0..16 {
             r[i] += b.0[i];
@@ -173,11 +175,11 @@ impl V16 for Portable {
         Portable(r)
     }
     #[inline(always)]
-    unsafe fn relu(self) -> Self {
+    pub(crate) unsafe fn relu(self) -> Self {
         Portable(self.0.map(|x| x.max(0.0)))
     }
     #[inline(always)]
-    unsafe fn mask_pos(self, y: Self) -> Self {
+    pub(crate) unsafe fn mask_pos(self, y: Self) -> Self {
         let mut r = self.0;
         for i in 0..16 {
             if !(y.0[i] > 0.0) {

@@ -53,7 +53,13 @@ pub struct AdamConfig {
 
 impl Default for AdamConfig {
     fn default() -> Self {
-        AdamConfig { lr: 1e-3, beta1: 0.9, beta2: 0.999, eps: 1e-8, clip_norm: None }
+        AdamConfig {
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            clip_norm: None,
+        }
     }
 }
 
@@ -86,13 +92,23 @@ impl InplaceOp2 for AdamOp<'_> {
     fn name(&self) -> &'static str {
         "adam"
     }
-    fn cpu_fwd(&self, ps: &mut CpuStorage, pl: &Layout, gs: &CpuStorage, gl: &Layout) -> Result<()> {
+    fn cpu_fwd(
+        &self,
+        ps: &mut CpuStorage,
+        pl: &Layout,
+        gs: &CpuStorage,
+        gl: &Layout,
+    ) -> Result<()> {
         let p = f32s_mut(ps, pl, "adam")?;
         let g = f32s(gs, gl, "adam")?;
         let mut m = self.m.borrow_mut();
         let mut v = self.v.borrow_mut();
         if g.len() != p.len() || m.len() != p.len() {
-            bail!("adam: gradient of {} values for a parameter of {}", g.len(), p.len());
+            bail!(
+                "adam: gradient of {} values for a parameter of {}",
+                g.len(),
+                p.len()
+            );
         }
         let (b1, b2, c1, c2) = (self.b1, self.b2, 1.0 - self.b1, 1.0 - self.b2);
         for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
@@ -108,9 +124,18 @@ impl InplaceOp2 for AdamOp<'_> {
 impl Adam {
     /// An optimiser for `vars` (f32, contiguous, CPU).
     pub fn new(vars: Vec<Var>, cfg: AdamConfig) -> Result<Self> {
-        let m = vars.iter().map(|v| vec![0.0; v.elem_count()]).collect::<Vec<_>>();
+        let m = vars
+            .iter()
+            .map(|v| vec![0.0; v.elem_count()])
+            .collect::<Vec<_>>();
         let v = m.clone();
-        Ok(Adam { vars, m, v, t: 0, cfg })
+        Ok(Adam {
+            vars,
+            m,
+            v,
+            t: 0,
+            cfg,
+        })
     }
 
     /// The global L2 norm of the gradients of this optimiser's parameters.
@@ -118,7 +143,9 @@ impl Adam {
         let mut s = 0.0f64;
         for var in &self.vars {
             if let Some(g) = grads.get(var.as_tensor()) {
-                s += with_f32(g, "adam", |g| g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>())?;
+                s += with_f32(g, "adam", |g| {
+                    g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>()
+                })?;
             }
         }
         Ok(s.sqrt())
@@ -135,7 +162,9 @@ impl Adam {
         let t = self.t as i32;
         let c = self.cfg;
         for ((var, m), v) in self.vars.iter().zip(&mut self.m).zip(&mut self.v) {
-            let Some(g) = grads.get(var.as_tensor()) else { continue };
+            let Some(g) = grads.get(var.as_tensor()) else {
+                continue;
+            };
             let g = g.contiguous()?;
             let op = AdamOp {
                 m: RefCell::new(m),
@@ -164,7 +193,13 @@ impl InplaceOp2 for Lerp {
     fn name(&self) -> &'static str {
         "lerp"
     }
-    fn cpu_fwd(&self, ts: &mut CpuStorage, tl: &Layout, ss: &CpuStorage, sl: &Layout) -> Result<()> {
+    fn cpu_fwd(
+        &self,
+        ts: &mut CpuStorage,
+        tl: &Layout,
+        ss: &CpuStorage,
+        sl: &Layout,
+    ) -> Result<()> {
         let t = f32s_mut(ts, tl, "soft_update")?;
         let s = f32s(ss, sl, "soft_update")?;
         if t.len() != s.len() {
@@ -187,7 +222,11 @@ impl InplaceOp2 for Lerp {
 /// their sources.
 pub fn soft_update(targets: &[Tensor], online: &[Tensor], tau: f32) -> Result<()> {
     if targets.len() != online.len() {
-        bail!("soft_update: {} targets for {} sources", targets.len(), online.len());
+        bail!(
+            "soft_update: {} targets for {} sources",
+            targets.len(),
+            online.len()
+        );
     }
     for (t, s) in targets.iter().zip(online) {
         if t.dims() != s.dims() {
@@ -216,15 +255,30 @@ mod tests {
         let a = Var::from_vec(init.clone(), 37, &dev).unwrap();
         let b = Var::from_vec(init, 37, &dev).unwrap();
         let mut ours = Adam::new(vec![a.clone()], AdamConfig::default()).unwrap();
-        let params = candle_nn::ParamsAdamW { lr: 1e-3, weight_decay: 0.0, ..Default::default() };
+        let params = candle_nn::ParamsAdamW {
+            lr: 1e-3,
+            weight_decay: 0.0,
+            ..Default::default()
+        };
         let mut theirs = candle_nn::AdamW::new(vec![b.clone()], params).unwrap();
         for k in 0..20 {
-            let la = (a.as_tensor().sqr().unwrap() * (k as f64 + 1.0)).unwrap().sum_all().unwrap();
-            let lb = (b.as_tensor().sqr().unwrap() * (k as f64 + 1.0)).unwrap().sum_all().unwrap();
+            let la = (a.as_tensor().sqr().unwrap() * (k as f64 + 1.0))
+                .unwrap()
+                .sum_all()
+                .unwrap();
+            let lb = (b.as_tensor().sqr().unwrap() * (k as f64 + 1.0))
+                .unwrap()
+                .sum_all()
+                .unwrap();
             ours.step(&la.backward().unwrap()).unwrap();
             theirs.step(&lb.backward().unwrap()).unwrap();
         }
-        let d = (a.as_tensor() - b.as_tensor()).unwrap().abs().unwrap().max_all().unwrap();
+        let d = (a.as_tensor() - b.as_tensor())
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap();
         assert!(d.to_scalar::<f32>().unwrap() < 1e-6);
     }
 
@@ -233,7 +287,10 @@ mod tests {
         let dev = Device::Cpu;
         let a = Var::from_vec(vec![0.0f32; 4], 4, &dev).unwrap();
         let b = Var::from_vec(vec![0.0f32; 3], 3, &dev).unwrap();
-        let cfg = AdamConfig { clip_norm: Some(1.0), ..Default::default() };
+        let cfg = AdamConfig {
+            clip_norm: Some(1.0),
+            ..Default::default()
+        };
         let mut opt = Adam::new(vec![a.clone(), b.clone()], cfg).unwrap();
         // gradients 3 and 4 per element: norm = sqrt(4·9 + 3·16) = sqrt(84)
         let t = Tensor::new(&[3.0f32, 4.0], &dev).unwrap();
