@@ -60,12 +60,10 @@ pub fn force(isa: Option<Isa>) {
 }
 
 fn supported(i: Isa) -> bool {
-    match (i, detected()) {
-        (Isa::Portable, _) => true,
-        (Isa::Avx2, Isa::Avx2 | Isa::Avx512) => true,
-        (Isa::Avx512, Isa::Avx512) => true,
-        _ => false,
-    }
+    matches!(
+        (i, detected()),
+        (Isa::Portable, _) | (Isa::Avx2, Isa::Avx2 | Isa::Avx512) | (Isa::Avx512, Isa::Avx512)
+    )
 }
 
 /// Generates a dispatcher `$name(isa, args)` over the three instantiations of `$kern`.

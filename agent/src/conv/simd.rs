@@ -160,19 +160,11 @@ impl Portable {
     }
     #[inline(always)]
     pub(crate) unsafe fn fma(a: Self, b: Self, c: Self) -> Self {
-        let mut r = c.0;
-        for i in 0..16 {
-            r[i] += a.0[i] * b.0[i];
-        }
-        Portable(r)
+        Portable(std::array::from_fn(|i| c.0[i] + a.0[i] * b.0[i]))
     }
     #[inline(always)]
     pub(crate) unsafe fn add(a: Self, b: Self) -> Self {
-        let mut r = a.0;
-        for i in 0..16 {
-            r[i] += b.0[i];
-        }
-        Portable(r)
+        Portable(std::array::from_fn(|i| a.0[i] + b.0[i]))
     }
     #[inline(always)]
     pub(crate) unsafe fn relu(self) -> Self {
@@ -180,12 +172,6 @@ impl Portable {
     }
     #[inline(always)]
     pub(crate) unsafe fn mask_pos(self, y: Self) -> Self {
-        let mut r = self.0;
-        for i in 0..16 {
-            if !(y.0[i] > 0.0) {
-                r[i] = 0.0;
-            }
-        }
-        Portable(r)
+        Portable(std::array::from_fn(|i| if y.0[i] > 0.0 { self.0[i] } else { 0.0 }))
     }
 }

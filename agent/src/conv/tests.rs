@@ -324,3 +324,108 @@ fn other_channel_counts_fall_back_to_candle() {
     let y = conv3x3s2(&x, &w, &b).unwrap();
     assert!(max_diff(&y, &reference_conv3x3s2(&x, &w, &b).unwrap()) < 1e-5);
 }
+
+/// CPU seconds used by this thread so far (from /proc, 10 ms ticks).
+fn thread_cpu_s() -> f64 {
+    let s = std::fs::read_to_string("/proc/thread-self/stat").unwrap();
+    let f: Vec<&str> = s.rsplit(')').next().unwrap().split_whitespace().collect();
+    // fields after the command: state is f[0]; utime is field 14 overall → f[11]
+    (f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap()) / 100.0
+}
+
+/// Single-thread throughput of each kernel on the network's layer shapes at batch 64, in
+/// GFLOP/s of thread CPU time (robust to other load on the machine). A benchmark, not a
+/// test: `cargo test --release -p l2d-agent kernel_throughput -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn kernel_throughput() {
+    use super::kern::{Geom, InKind};
+    let isa = current_isa();
+    let n = 64;
+    for (l, (c, h, w)) in layer_shapes(3, 64, 64).into_iter().enumerate() {
+        let g = Geom::new(h, w);
+        let kind = if l == 0 {
+            InKind::Planar {
+                c,
+                sc: h * w,
+                sh: w,
+            }
+        } else {
+            InKind::Nhwc16 { sh: w * 16 }
+        };
+        let xs = vec![0.5f32; n * c * h * w];
+        let wp = vec![0.01f32; 9 * c * 16];
+        let b = [0.0f32; 16];
+        let q = g.oh * g.ow * 16;
+        let mut y = vec![0.0f32; n * q];
+        let dyp = vec![0.1f32; g.padded_len()];
+        let mut dw = vec![0.0f32; 9 * c * 16];
+        let mut db = [0.0f32; 16];
+        let mut dx = vec![0.0f32; (h + 2) * (w + 2) * 16];
+        let flop = 2.0 * (g.oh * g.ow * 16 * 9 * c * n) as f64;
+        let time = |f: &mut dyn FnMut()| {
+            let (t0, w0) = (thread_cpu_s(), std::time::Instant::now());
+            let mut reps = 0;
+            while w0.elapsed().as_secs_f64() < 1.0 {
+                f();
+                reps += 1;
+            }
+            let cpu = thread_cpu_s() - t0;
+            (
+                flop * reps as f64 / cpu / 1e9,
+                flop * reps as f64 / w0.elapsed().as_secs_f64() / 1e9,
+            )
+        };
+        let xin = |i: usize| xs[i * c * h * w..].as_ptr();
+        let fwd = time(&mut || unsafe {
+            for i in 0..n {
+                super::isa::fwd_sample(
+                    isa,
+                    xin(i),
+                    kind,
+                    g,
+                    wp.as_ptr(),
+                    b.as_ptr(),
+                    y[i * q..].as_mut_ptr(),
+                    true,
+                );
+            }
+        });
+        let dwt = time(&mut || unsafe {
+            for i in 0..n {
+                super::isa::dw_sample(
+                    isa,
+                    xin(i),
+                    kind,
+                    g,
+                    dyp.as_ptr(),
+                    dw.as_mut_ptr(),
+                    db.as_mut_ptr(),
+                );
+            }
+        });
+        let dxt = if c == 16 {
+            let wt = vec![0.01f32; 9 * 256];
+            let m = vec![1.0f32; h * w * 16];
+            time(&mut || unsafe {
+                for _ in 0..n {
+                    super::isa::dx_sample(
+                        isa,
+                        g,
+                        dyp.as_ptr(),
+                        wt.as_ptr(),
+                        dx.as_mut_ptr(),
+                        (w + 2) * 16,
+                        Some(m.as_ptr()),
+                    );
+                }
+            })
+        } else {
+            (0.0, 0.0)
+        };
+        eprintln!(
+            "{isa:?} layer {l} {c}×{h}×{w}: GFLOP/s cpu (wall) fwd {:.1} ({:.1}) dw {:.1} ({:.1}) dx {:.1} ({:.1})",
+            fwd.0, fwd.1, dwt.0, dwt.1, dxt.0, dxt.1
+        );
+    }
+}
