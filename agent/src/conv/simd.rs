@@ -172,6 +172,8 @@ impl Portable {
     }
     #[inline(always)]
     pub(crate) unsafe fn mask_pos(self, y: Self) -> Self {
-        Portable(std::array::from_fn(|i| if y.0[i] > 0.0 { self.0[i] } else { 0.0 }))
+        Portable(std::array::from_fn(|i| {
+            if y.0[i] > 0.0 { self.0[i] } else { 0.0 }
+        }))
     }
 }
