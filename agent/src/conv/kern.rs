@@ -282,12 +282,14 @@ pub unsafe fn dw_sample(
 
         match kind {
             InKind::Nhwc16 { sh } => {
-                for kh in 0..3 {
-                    for kw in 0..3 {
-                        let mut acc = [V::zero(); 16];
-                        for oh in 0..g.oh {
+                // row by row, so that the three input rows stay in L1; 16 accumulators (one
+                // per input channel) per tap, flushed into dw after each row
+                for oh in 0..g.oh {
+                    let d = dy_row(oh);
+                    for kh in 0..3 {
+                        for kw in 0..3 {
                             let xr = x.add((2 * oh + kh) * sh + kw * 16);
-                            let d = dy_row(oh);
+                            let mut acc = [V::zero(); 16];
                             for ow in 0..g.ow {
                                 let dyv = V::load(d.add(ow * 16));
                                 let xp = xr.add(ow * 32);
@@ -295,40 +297,66 @@ pub unsafe fn dw_sample(
                                     *a = V::fma(V::splat(*xp.add(ci)), dyv, *a);
                                 }
                             }
-                        }
-                        let base = dw.add((kh * 3 + kw) * 256);
-                        for (ci, a) in acc.iter().enumerate() {
-                            let p = base.add(ci * 16);
-                            V::add(*a, V::load(p)).store(p);
+                            let base = dw.add((kh * 3 + kw) * 256);
+                            for (ci, a) in acc.iter().enumerate() {
+                                let p = base.add(ci * 16);
+                                V::add(*a, V::load(p)).store(p);
+                            }
                         }
                     }
                 }
             }
             InKind::Planar { c, sc, sh } => {
-                for ci in 0..c {
-                    let mut acc = [V::zero(); 9];
-                    for oh in 0..g.oh {
-                        let r0 = x.add(ci * sc + 2 * oh * sh);
-                        let r1 = r0.add(sh);
-                        let r2 = r1.add(sh);
-                        let d = dy_row(oh);
-                        for ow in 0..g.ow {
-                            let dyv = V::load(d.add(ow * 16));
-                            let o = 2 * ow;
-                            for kw in 0..3 {
-                                acc[kw] = V::fma(V::splat(*r0.add(o + kw)), dyv, acc[kw]);
-                                acc[3 + kw] = V::fma(V::splat(*r1.add(o + kw)), dyv, acc[3 + kw]);
-                                acc[6 + kw] = V::fma(V::splat(*r2.add(o + kw)), dyv, acc[6 + kw]);
-                            }
-                        }
-                    }
-                    let base = dw.add(ci * 9 * 16);
-                    for (k, a) in acc.iter().enumerate() {
-                        let p = base.add(k * 16);
-                        V::add(*a, V::load(p)).store(p);
+                let mut ci = 0;
+                while ci < c {
+                    if PMAX >= 16 && ci + 3 <= c {
+                        dw_planar::<3, 27>(x.add(ci * sc), sc, sh, g, dyp, dw.add(ci * 9 * 16));
+                        ci += 3;
+                    } else {
+                        dw_planar::<1, 9>(x.add(ci * sc), sc, sh, g, dyp, dw.add(ci * 9 * 16));
+                        ci += 1;
                     }
                 }
             }
+        }
+    }
+}
+
+/// Weight gradient of `CB` consecutive planar input channels (`K = 9·CB` accumulators, all
+/// in registers): `dw[(ci·3+kh)·3+kw][co] += Σ x[ci][2oh+kh][2ow+kw] · dy[oh][ow][co]`.
+$( #[target_feature(enable = $feat)] )?
+#[inline]
+unsafe fn dw_planar<const CB: usize, const K: usize>(
+    x: *const f32,
+    sc: usize,
+    sh: usize,
+    g: Geom,
+    dyp: *const f32,
+    dw: *mut f32,
+) {
+    unsafe {
+        let owp = g.ow + 2;
+        let mut acc = [V::zero(); K];
+        for oh in 0..g.oh {
+            let d = dyp.add(((oh + 1) * owp + 1) * 16);
+            let r = x.add(2 * oh * sh);
+            for ow in 0..g.ow {
+                let dyv = V::load(d.add(ow * 16));
+                let o = r.add(2 * ow);
+                for c in 0..CB {
+                    for kh in 0..3 {
+                        let rr = o.add(c * sc + kh * sh);
+                        for kw in 0..3 {
+                            let k = (c * 3 + kh) * 3 + kw;
+                            acc[k] = V::fma(V::splat(*rr.add(kw)), dyv, acc[k]);
+                        }
+                    }
+                }
+            }
+        }
+        for (k, a) in acc.iter().enumerate() {
+            let p = dw.add(k * 16);
+            V::add(*a, V::load(p)).store(p);
         }
     }
 }
