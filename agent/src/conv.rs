@@ -17,6 +17,7 @@ mod kern;
 mod op;
 mod simd;
 mod stack;
+mod transpose;
 
 pub use common::Order;
 pub use isa::{Isa, current as current_isa, detected as detected_isa, force as force_isa};
@@ -169,6 +170,92 @@ pub fn conv_stack(x: &Tensor, layers: &[(&Tensor, &Tensor)]) -> Result<Tensor> {
     };
     debug_assert_eq!(y.dims(), [n, y.dim(1)?]);
     Ok(y)
+}
+
+/// The output padding that makes [`conv_transpose3x3s2`] mirror an encoder layer whose input
+/// was `h × w`: the transposed conv of its `out_dim(h) × out_dim(w)` output is `h × w` again.
+pub fn mirror_padding(h: usize, w: usize) -> (usize, usize) {
+    ((h - 3) % 2, (w - 3) % 2)
+}
+
+/// The transposed convolution, 3×3, stride 2, no padding, with bias: `x` is `[n, c_in, h, w]`,
+/// `w` is `[c_in, c_out, 3, 3]` (candle's and PyTorch's layout), `b` is `[c_out]`; the result is
+/// `[n, c_out, 2h + 1 + pad.0, 2w + 1 + pad.1]` (`pad` is PyTorch's `output_padding`, 0 or 1
+/// per dimension; see [`mirror_padding`]). Fast for 16 input and at most 16 output channels,
+/// else candle's `conv_transpose2d`.
+pub fn conv_transpose3x3s2(
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    pad: (usize, usize),
+) -> Result<Tensor> {
+    conv_transpose3x3s2_with(x, w, b, pad, Spec::default())
+}
+
+/// [`conv_transpose3x3s2`] with a choice of dim orders and an optional fused ReLU.
+pub fn conv_transpose3x3s2_with(
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    pad: (usize, usize),
+    spec: Spec,
+) -> Result<Tensor> {
+    if pad.0 > 1 || pad.1 > 1 {
+        bail!("conv_transpose3x3s2: output padding {pad:?} must be 0 or 1");
+    }
+    if w.rank() != 4 || w.dim(2)? != 3 || w.dim(3)? != 3 {
+        bail!(
+            "conv_transpose3x3s2: kernel {:?} is not [c_in, c_out, 3, 3]",
+            w.dims()
+        );
+    }
+    let c_in = match spec.input {
+        Order::Nchw => x.dim(1)?,
+        Order::Nhwc => x.dim(3)?,
+    };
+    let fast = c_in == 16
+        && w.dim(0)? == 16
+        && w.dim(1)? <= 16
+        && b.dims() == [w.dim(1)?]
+        && [x, w, b]
+            .iter()
+            .all(|t| t.dtype() == DType::F32 && matches!(t.device(), Device::Cpu));
+    if fast {
+        let op = transpose::ConvTOp {
+            input: spec.input,
+            output: spec.output,
+            relu: spec.relu,
+            pad,
+        };
+        return transpose::apply(op, x, w, b);
+    }
+    let xin = match spec.input {
+        Order::Nchw => x.clone(),
+        Order::Nhwc => x.permute((0, 3, 1, 2))?,
+    };
+    let mut y = reference_conv_transpose3x3s2(&xin, w, b, pad)?;
+    if spec.relu {
+        y = y.relu()?;
+    }
+    match spec.output {
+        Order::Nchw => Ok(y),
+        Order::Nhwc => y.permute((0, 2, 3, 1))?.contiguous(),
+    }
+}
+
+/// candle's `conv_transpose2d` plus bias, with the output padding per dimension done by
+/// zero-padding (candle takes one output padding for both): the reference of the tests and
+/// the fallback.
+pub fn reference_conv_transpose3x3s2(
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    pad: (usize, usize),
+) -> Result<Tensor> {
+    // conv_transpose2d(kernel, padding, output_padding, stride, dilation)
+    let y = x.conv_transpose2d(w, 0, 0, 2, 1)?;
+    let y = y.pad_with_zeros(2, 0, pad.0)?.pad_with_zeros(3, 0, pad.1)?;
+    y.broadcast_add(&b.reshape((1, b.dim(0)?, 1, 1))?)
 }
 
 #[cfg(test)]

@@ -2,7 +2,7 @@
 //! `kern.rs` instantiates each kernel once per ISA with that ISA's `#[target_feature]`, so the
 //! build needs no `-C target-cpu` and runs anywhere; this module picks one at run time.
 
-use super::kern::{self, Geom, InKind};
+use super::kern::{self, DxOut, Geom, InKind};
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU8, Ordering};
 
@@ -92,5 +92,4 @@ dispatch!(fwd_sample => fwd_sample(x: *const f32, kind: InKind, g: Geom, wp: *co
     bias: *const f32, out: *mut f32, relu: bool));
 dispatch!(dw_sample => dw_sample(x: *const f32, kind: InKind, g: Geom, dyp: *const f32,
     dw: *mut f32, db: *mut f32));
-dispatch!(dx_sample => dx_sample(g: Geom, dyp: *const f32, wt: *const f32, out: *mut f32,
-    out_rs: usize, mask: Option<*const f32>));
+dispatch!(dx_sample => dx_sample(g: Geom, dyp: *const f32, wt: *const f32, out: DxOut));

@@ -8,6 +8,37 @@
 //! its `#[target_feature]`, so all of it inlines into straight vector code. Pointers are raw: the callers in `op.rs` and
 //! `stack.rs` check every shape before calling, and each function says what it reads/writes.
 
+/// Where and how `dx_sample` writes its result.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct DxOut {
+    /// Pixel (0, 0), channel 0.
+    pub ptr: *mut f32,
+    /// Row stride (floats).
+    pub rs: usize,
+    /// Pixel stride (floats).
+    pub ps: usize,
+    /// Channels written per pixel (≤ 16).
+    pub c: usize,
+    /// Initial value per channel (16 floats), else zero.
+    pub bias: Option<*const f32>,
+    /// Multiply by `mask > 0` (NHWC `[h][w][16]`), else not.
+    pub mask: Option<*const f32>,
+}
+
+impl DxOut {
+    /// Plain NHWC16 output of row stride `rs`.
+    pub(crate) fn nhwc16(ptr: *mut f32, rs: usize, mask: Option<*const f32>) -> Self {
+        DxOut {
+            ptr,
+            rs,
+            ps: 16,
+            c: 16,
+            bias: None,
+            mask,
+        }
+    }
+}
+
 /// Calls `$body` with the const `$P` set to the runtime value `$len` (1..=16).
 macro_rules! by_len {
     ($len:expr, |$P:ident| $body:expr) => {
@@ -129,7 +160,7 @@ impl Geom {
 macro_rules! kernels {
     ($V:ty, $pmax:expr $(, $feat:literal)?) => {
 
-use super::{Geom, InKind};
+use super::{DxOut, Geom, InKind};
 type V = $V;
 /// The largest block of pixels computed at once (accumulators in registers).
 const PMAX: usize = $pmax;
@@ -380,7 +411,7 @@ unsafe fn dx_tap<const P: usize>(acc: &mut [V; P], d: *const f32, wk: *const f32
 /// `P` input pixels of one row and one column parity: `dyp` zero-bordered output gradient,
 /// `owp` its padded width; `taps` the (kh, padded output row) pairs of this input row; the
 /// first input column is `2·j0 + par`. `wt` is packed `[(kh·3+kw)·16+co][ci]`. Writes `P`
-/// vectors at `out` (stride 32 floats: every other pixel), masked by `mask` (same stride).
+/// pixels at `o.ptr` (every other pixel: stride `2·o.ps`), masked by `o.mask` (stride 32).
 $( #[target_feature(enable = $feat)] )?
 #[inline]
 #[allow(clippy::too_many_arguments)]
@@ -391,11 +422,14 @@ unsafe fn dx_blk<const P: usize>(
     par: usize,
     j0: usize,
     wt: *const f32,
-    out: *mut f32,
-    mask: Option<*const f32>,
+    o: DxOut,
 ) {
     unsafe {
-        let mut acc = [V::zero(); P];
+        let init = match o.bias {
+            Some(b) => V::load(b),
+            None => V::zero(),
+        };
+        let mut acc = [init; P];
         for &(kh, ohp) in taps {
             if par == 0 {
                 dx_tap::<P>(&mut acc, dyp.add((ohp * owp + j0 + 1) * 16), wt.add(kh * 3 * 256));
@@ -405,29 +439,30 @@ unsafe fn dx_blk<const P: usize>(
             }
         }
         for (p, a) in acc.iter().enumerate() {
-            let v = match mask {
+            let v = match o.mask {
                 Some(m) => a.mask_pos(V::load(m.add(p * 32))),
                 None => *a,
             };
-            v.store(out.add(p * 32));
+            let dst = o.ptr.add(p * 2 * o.ps);
+            if o.c == 16 {
+                v.store(dst);
+            } else {
+                let mut t = [0.0f32; 16];
+                v.store(t.as_mut_ptr());
+                std::ptr::copy_nonoverlapping(t.as_ptr(), dst, o.c);
+            }
         }
     }
 }
 
-/// Input gradient of one sample whose input has 16 channels: from the zero-bordered output
-/// gradient `dyp`, writes `dx[ih][iw][ci]` at `out + ih·out_rs + iw·16` for every input pixel,
-/// multiplied by `y > 0` where `mask` (the input's own NHWC values `[h][w][16]`) is given —
-/// the ReLU backward of the layer below, fused.
+/// Input gradient of one sample whose output gradient has 16 channels (equivalently: the
+/// transposed convolution of `dyp`): from the zero-bordered `dyp`, writes pixel `(ih, iw)` of
+/// the `g.h × g.w` result at `out.ptr + ih·out.rs + iw·out.ps` (`out.c` ≤ 16 channels),
+/// starting from `out.bias` when given and multiplied by `y > 0` where `out.mask` (NHWC
+/// `[h][w][16]` values of the layer below) is given — the ReLU backward, fused.
 $( #[target_feature(enable = $feat)] )?
 #[inline]
-pub unsafe fn dx_sample(
-    g: Geom,
-    dyp: *const f32,
-    wt: *const f32,
-    out: *mut f32,
-    out_rs: usize,
-    mask: Option<*const f32>,
-) {
+pub unsafe fn dx_sample(g: Geom, dyp: *const f32, wt: *const f32, out: DxOut) {
     unsafe {
         let owp = g.ow + 2;
         for ih in 0..g.h {
@@ -442,16 +477,18 @@ pub unsafe fn dx_sample(
                 for bi in 0..nb {
                     let len = (ncol - j0).div_ceil(nb - bi);
                     let iw = 2 * j0 + par;
-                    let o = out.add(ih * out_rs + iw * 16);
-                    let m = mask.map(|m| m.add((ih * g.w + iw) * 16));
-                    by_len!(len, |P| dx_blk::<P>(dyp, owp, taps, par, j0, wt, o, m));
+                    let o = DxOut {
+                        ptr: out.ptr.add(ih * out.rs + iw * out.ps),
+                        mask: out.mask.map(|m| m.add((ih * g.w + iw) * 16)),
+                        ..out
+                    };
+                    by_len!(len, |P| dx_blk::<P>(dyp, owp, taps, par, j0, wt, o));
                     j0 += len;
                 }
             }
         }
     }
 }
-
     };
 }
 

@@ -3,7 +3,7 @@
 
 use super::common::*;
 use super::isa::{self, Isa};
-use super::kern::Geom;
+use super::kern::{DxOut, Geom};
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor, bail};
 
 /// The op's configuration.
@@ -224,9 +224,13 @@ fn backward(
                 if need_dx {
                     let base = dxp.get().add(i * dsn);
                     match (&wt, op.input) {
-                        (Some(wt), Order::Nhwc) => {
-                            isa::dx_sample(isa, g, dyp.as_ptr(), wt.as_ptr(), base, g.w * 16, None)
-                        }
+                        (Some(wt), Order::Nhwc) => isa::dx_sample(
+                            isa,
+                            g,
+                            dyp.as_ptr(),
+                            wt.as_ptr(),
+                            DxOut::nhwc16(base, g.w * 16, None),
+                        ),
                         (Some(wt), Order::Nchw) => {
                             tmp.resize(hw_in * 16, 0.0);
                             isa::dx_sample(
@@ -234,9 +238,7 @@ fn backward(
                                 g,
                                 dyp.as_ptr(),
                                 wt.as_ptr(),
-                                tmp.as_mut_ptr(),
-                                g.w * 16,
-                                None,
+                                DxOut::nhwc16(tmp.as_mut_ptr(), g.w * 16, None),
                             );
                             for p in 0..hw_in {
                                 for ci in 0..16 {

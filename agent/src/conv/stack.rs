@@ -10,7 +10,7 @@
 
 use super::common::*;
 use super::isa;
-use super::kern::{Geom, InKind};
+use super::kern::{DxOut, Geom, InKind};
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, bail};
 use std::sync::Mutex;
 
@@ -318,9 +318,7 @@ impl CustomOp2 for StackOp {
                                                 g,
                                                 hi[0].as_ptr(),
                                                 wt[l].as_ptr(),
-                                                o,
-                                                rs,
-                                                Some(xin),
+                                                DxOut::nhwc16(o, rs, Some(xin)),
                                             );
                                         } else if need_dx {
                                             dx_scalar(

@@ -414,9 +414,7 @@ fn kernel_throughput() {
                         g,
                         dyp.as_ptr(),
                         wt.as_ptr(),
-                        dx.as_mut_ptr(),
-                        (w + 2) * 16,
-                        Some(m.as_ptr()),
+                        super::kern::DxOut::nhwc16(dx.as_mut_ptr(), (w + 2) * 16, Some(m.as_ptr())),
                     );
                 }
             })
@@ -428,4 +426,156 @@ fn kernel_throughput() {
             fwd.0, fwd.1, dwt.0, dwt.1, dxt.0, dxt.1
         );
     }
+}
+
+fn check_transpose(
+    seed: u64,
+    n: usize,
+    h: usize,
+    w: usize,
+    c_out: usize,
+    pad: (usize, usize),
+    spec: Spec,
+) {
+    let (x0, w0, b0) = (0..100)
+        .map(|t| {
+            let mut rng = Pcg64Mcg::seed_from_u64(seed + 7919 * t);
+            let x0 = rand_t(&mut rng, &[n, 16, h, w], 1.0);
+            let w0 = rand_t(&mut rng, &[16, c_out, 3, 3], 0.3);
+            let b0 = rand_t(&mut rng, &[c_out], 0.3);
+            (x0, w0, b0)
+        })
+        .find(|(x, w, b)| {
+            !spec.relu || min_abs(&reference_conv_transpose3x3s2(x, w, b, pad).unwrap()) >= TIE
+        })
+        .expect("data without ReLU ties");
+    let xr = Var::from_tensor(&x0).unwrap();
+    let wr = Var::from_tensor(&w0).unwrap();
+    let br = Var::from_tensor(&b0).unwrap();
+    let mut yr =
+        reference_conv_transpose3x3s2(xr.as_tensor(), wr.as_tensor(), br.as_tensor(), pad).unwrap();
+    if spec.relu {
+        yr = yr.relu().unwrap();
+    }
+    assert_eq!(yr.dims(), [n, c_out, 2 * h + 1 + pad.0, 2 * w + 1 + pad.1]);
+    let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 99);
+    let gy = rand_t(&mut rng, yr.dims(), 1.0);
+    let gr = (&yr * &gy).unwrap().sum_all().unwrap().backward().unwrap();
+
+    let xv = Var::from_tensor(&match spec.input {
+        Order::Nchw => x0.clone(),
+        Order::Nhwc => x0.permute((0, 2, 3, 1)).unwrap().contiguous().unwrap(),
+    })
+    .unwrap();
+    let wv = Var::from_tensor(&w0).unwrap();
+    let bv = Var::from_tensor(&b0).unwrap();
+    let y = conv_transpose3x3s2_with(xv.as_tensor(), wv.as_tensor(), bv.as_tensor(), pad, spec)
+        .unwrap();
+    let y = match spec.output {
+        Order::Nchw => y,
+        Order::Nhwc => y.permute((0, 3, 1, 2)).unwrap(),
+    };
+    let what = format!("n={n} {h}×{w} c_out={c_out} pad={pad:?} {spec:?}");
+    assert!(rel_diff(&y, &yr) < 1e-4, "forward {what}");
+    let g = (&y * &gy).unwrap().sum_all().unwrap().backward().unwrap();
+    let dx = g.get(xv.as_tensor()).unwrap();
+    let dx = match spec.input {
+        Order::Nchw => dx.clone(),
+        Order::Nhwc => dx.permute((0, 3, 1, 2)).unwrap(),
+    };
+    assert!(
+        rel_diff(&dx, gr.get(xr.as_tensor()).unwrap()) < 1e-4,
+        "dx {what}"
+    );
+    assert!(
+        rel_diff(
+            g.get(wv.as_tensor()).unwrap(),
+            gr.get(wr.as_tensor()).unwrap()
+        ) < 1e-4,
+        "dw {what}"
+    );
+    assert!(
+        rel_diff(
+            g.get(bv.as_tensor()).unwrap(),
+            gr.get(br.as_tensor()).unwrap()
+        ) < 1e-4,
+        "db {what}"
+    );
+}
+
+#[test]
+fn transpose_matches_candle_conv_transpose2d() {
+    let _g = ISA_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    for isa in isas() {
+        force_isa(Some(isa));
+        // the mirrors of the encoder's layers at 3×64×64 and 3×37×53, batch 1 and 64
+        for (h0, w0) in [(64, 64), (37, 53)] {
+            for (l, (_, h, w)) in layer_shapes(3, h0, w0).into_iter().enumerate().skip(1) {
+                let pad = mirror_padding(h, w);
+                for n in [1, 64] {
+                    let spec = Spec {
+                        input: Order::Nhwc,
+                        output: Order::Nhwc,
+                        relu: true,
+                    };
+                    check_transpose(
+                        l as u64 + 10 * n as u64,
+                        n,
+                        out_dim(h),
+                        out_dim(w),
+                        16,
+                        pad,
+                        spec,
+                    );
+                }
+            }
+            // the decoder's last layer: 16 → 3 channels, NCHW image out
+            let pad = mirror_padding(h0, w0);
+            check_transpose(
+                5,
+                4,
+                out_dim(h0),
+                out_dim(w0),
+                3,
+                pad,
+                Spec {
+                    input: Order::Nhwc,
+                    ..Spec::default()
+                },
+            );
+        }
+        for pad in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+            for input in [Order::Nchw, Order::Nhwc] {
+                for output in [Order::Nchw, Order::Nhwc] {
+                    check_transpose(
+                        3,
+                        3,
+                        2,
+                        3,
+                        16,
+                        pad,
+                        Spec {
+                            input,
+                            output,
+                            relu: false,
+                        },
+                    );
+                    check_transpose(
+                        4,
+                        2,
+                        1,
+                        1,
+                        5,
+                        pad,
+                        Spec {
+                            input,
+                            output,
+                            relu: true,
+                        },
+                    );
+                }
+            }
+        }
+    }
+    force_isa(None);
 }
