@@ -20,19 +20,20 @@ impl<T> SyncPtr<T> {
     }
 }
 
-/// Runs `f` over contiguous sample ranges covering `0..n`, in parallel when the pool has more
-/// than one thread (up to 4 tasks per thread, for balance on shared cores), and returns the
-/// results in order. One sample or one thread: inline, no pool round trip.
+/// Samples per task: a fixed split, so that results (the order of the weight-gradient sums)
+/// do not depend on the number of threads.
+const CHUNK: usize = 8;
+
+/// Runs `f` over contiguous ranges of `CHUNK` samples covering `0..n`, in parallel on rayon's
+/// pool when it has more than one thread, and returns the results in order. A single range
+/// or a single thread runs inline, without a pool round trip.
 pub(crate) fn par_samples<R: Send>(n: usize, f: impl Fn(Range<usize>) -> R + Sync) -> Vec<R> {
-    let threads = rayon::current_num_threads();
-    if n <= 1 || threads <= 1 {
-        return vec![f(0..n)];
+    let tasks = n.div_ceil(CHUNK).max(1);
+    let range = |t: usize| t * CHUNK..((t + 1) * CHUNK).min(n);
+    if tasks == 1 || rayon::current_num_threads() <= 1 {
+        return (0..tasks).map(|t| f(range(t))).collect();
     }
-    let tasks = n.min(threads * 4);
-    (0..tasks)
-        .into_par_iter()
-        .map(|t| f(t * n / tasks..(t + 1) * n / tasks))
-        .collect()
+    (0..tasks).into_par_iter().map(|t| f(range(t))).collect()
 }
 
 /// A vector of `len` uninitialised floats, to be filled through its pointer.

@@ -338,20 +338,29 @@ impl CustomOp2 for StackOp {
                             (dwp, db)
                         });
                         let dp = need_dp.then(|| {
-                            let mut dp = vec![0.0f32; len];
-                            for (dwp, db) in &parts {
+                            // sum the tasks' packed partials in order, then unpack once
+                            let mut it = parts.into_iter();
+                            let (mut dws, mut dbs) = it.next().expect("at least one task");
+                            for (dwp, db) in it {
                                 for l in 0..nl {
-                                    let kind = if l == 0 {
-                                        inp.kind
-                                    } else {
-                                        InKind::Nhwc16 { sh: 0 }
-                                    };
-                                    let (wo, bo) = offs[l];
-                                    unpack_dw_into(&dwp[l], kind, self.c(l), &mut dp[wo..bo]);
-                                    for (a, b) in dp[bo..bo + 16].iter_mut().zip(db[l]) {
+                                    for (a, b) in dws[l].iter_mut().zip(&dwp[l]) {
+                                        *a += b;
+                                    }
+                                    for (a, b) in dbs[l].iter_mut().zip(db[l]) {
                                         *a += b;
                                     }
                                 }
+                            }
+                            let mut dp = vec![0.0f32; len];
+                            for l in 0..nl {
+                                let kind = if l == 0 {
+                                    inp.kind
+                                } else {
+                                    InKind::Nhwc16 { sh: 0 }
+                                };
+                                let (wo, bo) = offs[l];
+                                unpack_dw_into(&dws[l], kind, self.c(l), &mut dp[wo..bo]);
+                                dp[bo..bo + 16].copy_from_slice(&dbs[l]);
                             }
                             dp
                         });

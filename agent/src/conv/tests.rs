@@ -579,3 +579,48 @@ fn transpose_matches_candle_conv_transpose2d() {
     }
     force_isa(None);
 }
+
+#[test]
+fn results_do_not_depend_on_the_thread_count() {
+    let mut rng = Pcg64Mcg::seed_from_u64(11);
+    let x = rand_t(&mut rng, &[37, 3, 29, 31], 1.0);
+    let params: Vec<(Var, Var)> = layer_shapes(3, 29, 31)
+        .iter()
+        .map(|&(ci, _, _)| {
+            (
+                Var::from_tensor(&rand_t(&mut rng, &[16, ci, 3, 3], 0.4)).unwrap(),
+                Var::from_tensor(&rand_t(&mut rng, &[16], 0.1)).unwrap(),
+            )
+        })
+        .collect();
+    let run = |threads: usize| -> Vec<Vec<f32>> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let layers: Vec<(&Tensor, &Tensor)> = params
+                .iter()
+                .map(|(w, b)| (w.as_tensor(), b.as_tensor()))
+                .collect();
+            let y = conv_stack(&x, &layers).unwrap();
+            let g = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+            let mut out = vec![y.flatten_all().unwrap().to_vec1::<f32>().unwrap()];
+            for (w, b) in &params {
+                out.push(
+                    g.get(w.as_tensor())
+                        .unwrap()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1::<f32>()
+                        .unwrap(),
+                );
+                out.push(g.get(b.as_tensor()).unwrap().to_vec1::<f32>().unwrap());
+            }
+            out
+        })
+    };
+    let one = run(1);
+    assert_eq!(one, run(2));
+    assert_eq!(one, run(3));
+}
