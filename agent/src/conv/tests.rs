@@ -583,8 +583,8 @@ fn transpose_matches_candle_conv_transpose2d() {
 #[test]
 fn results_do_not_depend_on_the_thread_count() {
     let mut rng = Pcg64Mcg::seed_from_u64(11);
-    let x = rand_t(&mut rng, &[37, 3, 29, 31], 1.0);
-    let params: Vec<(Var, Var)> = layer_shapes(3, 29, 31)
+    let x = rand_t(&mut rng, &[37, 3, 37, 41], 1.0);
+    let params: Vec<(Var, Var)> = layer_shapes(3, 37, 41)
         .iter()
         .map(|&(ci, _, _)| {
             (
