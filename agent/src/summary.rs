@@ -84,11 +84,7 @@ impl Table {
             train.time_s += e.duration_s + e.optimise_s.unwrap_or(0.0);
         }
         let mut test = TestTotals::default();
-        if let Some(last) = live()
-            .filter(|e| e.task == EpisodeTask::Test)
-            .map(|e| e.index)
-            .max()
-        {
+        if let Some(last) = live().filter(|e| e.task == EpisodeTask::Test).map(|e| e.index).max() {
             test.drive = Some(last);
             for e in live().filter(|e| e.task == EpisodeTask::Test && e.index == last) {
                 test.distance_m += e.distance_m;

@@ -21,11 +21,6 @@ pub struct ControlConfig {
 
 impl Default for ControlConfig {
     fn default() -> Self {
-        Self {
-            rate_hz: 100.0,
-            policy_step_s: 0.1,
-            max_setpoint_kmh: 10.0,
-            speed_limit_kmh: 10.0,
-        }
+        Self { rate_hz: 100.0, policy_step_s: 0.1, max_setpoint_kmh: 10.0, speed_limit_kmh: 10.0 }
     }
 }

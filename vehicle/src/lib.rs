@@ -28,11 +28,7 @@ pub struct Image {
 impl Image {
     /// A black image of the given size.
     pub fn new(width: usize, height: usize) -> Self {
-        Self {
-            width,
-            height,
-            data: vec![0; width * height * 3],
-        }
+        Self { width, height, data: vec![0; width * height * 3] }
     }
 
     /// The `[r, g, b]` of pixel `(x, y)`.
@@ -146,10 +142,7 @@ impl EpisodeEnd {
     /// Whether this end counts as a disengagement in the paper's Table I: the driver had to
     /// take over (a takeover, a speed-limit infraction, a watchdog or invalid-action stop).
     pub fn is_disengagement(&self) -> bool {
-        !matches!(
-            self,
-            EpisodeEnd::RouteComplete | EpisodeEnd::TimeLimit | EpisodeEnd::Stopped
-        )
+        !matches!(self, EpisodeEnd::RouteComplete | EpisodeEnd::TimeLimit | EpisodeEnd::Stopped)
     }
 }
 

@@ -15,9 +15,6 @@ pub struct CanConfig {
 
 impl Default for CanConfig {
     fn default() -> Self {
-        Self {
-            interface: "can0".into(),
-            log: None,
-        }
+        Self { interface: "can0".into(), log: None }
     }
 }
