@@ -10,4 +10,7 @@ pub mod bench;
 pub mod conv;
 pub mod kernels;
 pub mod messages;
+pub mod policy;
+pub mod runfolder;
 pub mod summary;
+pub mod workflow;

@@ -28,13 +28,63 @@ pub struct Image {
 impl Image {
     /// A black image of the given size.
     pub fn new(width: usize, height: usize) -> Self {
-        Self { width, height, data: vec![0; width * height * 3] }
+        Self {
+            width,
+            height,
+            data: vec![0; width * height * 3],
+        }
     }
 
     /// The `[r, g, b]` of pixel `(x, y)`.
     pub fn pixel(&self, x: usize, y: usize) -> [u8; 3] {
         let i = (y * self.width + x) * 3;
         [self.data[i], self.data[i + 1], self.data[i + 2]]
+    }
+
+    /// The image enlarged `factor` times by repeating pixels (nearest neighbour), for
+    /// looking at small frames.
+    pub fn upscaled(&self, factor: usize) -> Image {
+        let f = factor.max(1);
+        let mut out = Image::new(self.width * f, self.height * f);
+        for y in 0..out.height {
+            for x in 0..out.width {
+                let src = ((y / f) * self.width + x / f) * 3;
+                let dst = (y * out.width + x) * 3;
+                out.data[dst..dst + 3].copy_from_slice(&self.data[src..src + 3]);
+            }
+        }
+        out
+    }
+
+    /// Write the image as an 8-bit RGB PNG file.
+    pub fn save_png(&self, path: impl AsRef<std::path::Path>) -> anyhow::Result<()> {
+        use anyhow::Context;
+        let path = path.as_ref();
+        anyhow::ensure!(
+            self.width > 0 && self.height > 0 && self.data.len() == self.width * self.height * 3,
+            "cannot write {}: the image is {}x{} with {} bytes",
+            path.display(),
+            self.width,
+            self.height,
+            self.data.len()
+        );
+        let file = std::fs::File::create(path)
+            .with_context(|| format!("cannot create {}", path.display()))?;
+        let mut enc = png::Encoder::new(
+            std::io::BufWriter::new(file),
+            self.width as u32,
+            self.height as u32,
+        );
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut w = enc
+            .write_header()
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        w.write_image_data(&self.data)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        w.finish()
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(())
     }
 }
 
@@ -142,7 +192,10 @@ impl EpisodeEnd {
     /// Whether this end counts as a disengagement in the paper's Table I: the driver had to
     /// take over (a takeover, a speed-limit infraction, a watchdog or invalid-action stop).
     pub fn is_disengagement(&self) -> bool {
-        !matches!(self, EpisodeEnd::RouteComplete | EpisodeEnd::TimeLimit | EpisodeEnd::Stopped)
+        !matches!(
+            self,
+            EpisodeEnd::RouteComplete | EpisodeEnd::TimeLimit | EpisodeEnd::Stopped
+        )
     }
 }
 
