@@ -10,6 +10,20 @@
 //! reads too). The input gradient is computed only when the input needs one, so the image
 //! layer costs no input gradient. Shapes the kernels do not cover (output channels other than
 //! 16, non-f32, non-CPU) fall back to candle's own conv2d with the same results.
+//!
+//! For a learner, in order of what it saves:
+//! - Call [`conv_stack`] for the encoder instead of chaining [`conv3x3s2`] + `relu`: one op
+//!   per forward, NHWC inside, no layout conversions, and the intermediate gradients never go
+//!   through candle's gradient store (which zero-fills and adds every one of them).
+//! - Use `detach()`ed parameters (or plain tensors) for target networks and inference: the
+//!   op then records no graph and keeps no activations.
+//! - Set the thread count once at start-up (rayon's global pool and `RAYON_NUM_THREADS`) and
+//!   use mimalloc as the global allocator in the binary.
+//! - [`crate::kernels`] has in-place Adam with clipping and the Polyak update.
+//!
+//! Results are bit-identical for any thread count (the batch is split in fixed chunks of 8
+//! samples) and between the AVX-512 and AVX2 paths; the portable path (no FMA) differs in
+//! the last bits.
 
 mod common;
 mod isa;

@@ -620,7 +620,15 @@ fn results_do_not_depend_on_the_thread_count() {
             out
         })
     };
+    let _g = ISA_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let one = run(1);
     assert_eq!(one, run(2));
     assert_eq!(one, run(3));
+    // and the AVX2 path gives the same bits as AVX-512 (same FMA order per value)
+    if detected_isa() == Isa::Avx512 {
+        force_isa(Some(Isa::Avx2));
+        let avx2 = run(2);
+        force_isa(None);
+        assert_eq!(one, avx2);
+    }
 }
