@@ -153,7 +153,8 @@ pub struct Batch {
 }
 
 impl Batch {
-    fn random(rng: &mut Pcg64Mcg, b: usize, (c, h, w): (usize, usize, usize)) -> Result<Self> {
+    /// A batch of `b` random transitions of `c × h × w` images, as the PyTorch script draws.
+    pub fn random(rng: &mut Pcg64Mcg, b: usize, (c, h, w): (usize, usize, usize)) -> Result<Self> {
         let dev = Device::Cpu;
         let mut t = |shape: &[usize], lo: f32, hi: f32| -> Result<Tensor> {
             let n: usize = shape.iter().product();
@@ -370,7 +371,9 @@ fn infer(
 }
 
 /// Seconds for 250 optimisation steps at batch 64 (after 5 warm-up steps) on `c × h × w`
-/// images — the figure to compare with PyTorch's `train_s`.
+/// images — the figure to compare with PyTorch's `train_s`. Runs on rayon's global pool: set
+/// its size (and `RAYON_NUM_THREADS`, which candle reads) once at start-up, as the
+/// `bench_step` example does.
 pub fn optimise_250(input: (usize, usize, usize)) -> Result<f64> {
     let cfg = BenchConfig {
         infer: 0,
