@@ -7,7 +7,9 @@
 //! through messages only.
 
 pub mod batch;
+pub mod bench;
 pub mod conv;
+pub mod kernels;
 pub mod learner;
 pub mod messages;
 pub mod nets;
