@@ -9,6 +9,7 @@
 
 pub mod camera;
 pub mod can;
+pub mod clock;
 pub mod control;
 pub mod sim;
 
@@ -89,6 +90,9 @@ pub enum DisengageReason {
     ModeSwitch,
     /// Car: the emergency stop was pressed.
     EmergencyStop,
+    /// Car: the drive-by-wire ECU left automation by itself (l2d's commands timed out, an
+    /// actuator or sensor fault, or no reason given).
+    CarFault,
 }
 
 /// What the 100 Hz watchdog found stale.
