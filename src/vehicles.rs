@@ -9,6 +9,12 @@ use crate::config::{Config, VehicleKind};
 pub fn build(cfg: &Config) -> Result<Box<dyn Vehicle>> {
     match cfg.vehicle.kind {
         VehicleKind::Sim => anyhow::bail!("the simulator is not wired yet"),
-        VehicleKind::Can => anyhow::bail!("the CAN car is not wired yet"),
+        VehicleKind::Can => Ok(Box::new(l2d_vehicle::can::CanVehicle::new(
+            &cfg.can,
+            &cfg.control,
+            &cfg.camera,
+            &cfg.sim,
+            cfg.seed,
+        )?)),
     }
 }

@@ -1,16 +1,27 @@
 //! The drive-by-wire car over CAN. This module owns the protocol of `vehicle/dbw.dbc` and its
 //! strict codec ([`protocol`]), the frame type ([`frame`]), the transports — SocketCAN, the
-//! in-process bus, the candump-logging wrapper ([`transport`], [`candump`]) — and the CAN
-//! settings ([`CanConfig`]).
+//! in-process bus, the candump-logging wrapper ([`transport`], [`candump`]) — l2d's 100 Hz
+//! controller and watchdog ([`controller`]), the simulated drive-by-wire ECU ([`ecu`]), the
+//! [`crate::Vehicle`] built on them ([`CanVehicle`], [`SimRig`]) and the CAN settings
+//! ([`CanConfig`]).
+//!
+//! Protocol summary (all frames 8 bytes at 100 Hz, 500 kbit/s, counter + CRC-8 checksum):
+//! `0x090 DBW_STATE` (car: engaged, ready, disengagement reason), `0x0A0 STEER_CMD`,
+//! `0x0A1 PEDAL_CMD`, `0x0A2 L2D_HEARTBEAT` (l2d: steering angle, throttle/brake, state),
+//! `0x0B0 WHEEL_SPEED`, `0x0B1 STEER_REPORT` (car: rear wheel speeds, steering angle).
 
 pub mod candump;
+pub mod controller;
+pub mod ecu;
 pub mod frame;
 pub mod protocol;
 pub mod transport;
+mod vehicle;
 
 pub use frame::CanFrame;
 pub use protocol::{DecodeErrorKind, DecodeStats, Decoder, Message};
 pub use transport::{BusEnd, Logged, SimBus, SocketCan, Transport};
+pub use vehicle::{CanVehicle, SimRig};
 
 use serde::{Deserialize, Serialize};
 
