@@ -35,6 +35,10 @@ enum Cmd {
     },
     /// Print the full default config (with --config/--set applied) as JSON.
     Config,
+    /// The built-in simulator's tools (`l2d sim render`).
+    Sim(crate::sim_cmd::SimArgs),
+    /// Measure speed: simulator steps/s, 250 optimisation steps, actor inference.
+    Bench(crate::sim_cmd::BenchArgs),
 }
 
 /// Options of the config, accepted by every subcommand.
@@ -162,6 +166,16 @@ pub fn dispatch(cli: Cli) -> Result<ExitCode> {
             let cfg = load_config(&cli.config, Some(&run))?;
             let tasks = crate::script::parse(tasks.as_deref().unwrap_or("train*10,test"))?;
             crate::headless::run(cfg, tasks, &run)
+        }
+        Some(Cmd::Sim(a)) => {
+            let cfg = load_config(&cli.config, None)?;
+            crate::sim_cmd::run_sim(&a, &cfg).map_err(|e| crate::usage(format!("{e:#}")))?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Some(Cmd::Bench(a)) => {
+            let cfg = load_config(&cli.config, None)?;
+            crate::sim_cmd::run_bench(&a, &cfg)?;
+            Ok(ExitCode::SUCCESS)
         }
         Some(Cmd::Config) => {
             println!("{}", load_config(&cli.config, None)?.to_json());

@@ -6,6 +6,7 @@ mod config;
 mod headless;
 mod logging;
 mod script;
+mod sim_cmd;
 mod vehicles;
 
 use std::process::ExitCode;
