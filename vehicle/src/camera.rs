@@ -140,8 +140,8 @@ pub fn resize_rgb(src: &[u8], w: usize, h: usize, out_w: usize, out_h: usize) ->
             }
             let n = ((sy1 - sy0) * (sx1 - sx0)) as u32;
             let o = (oy * out_w + ox) * 3;
-            for c in 0..3 {
-                out.data[o + c] = ((acc[c] + n / 2) / n) as u8;
+            for (dst, sum) in out.data[o..o + 3].iter_mut().zip(acc) {
+                *dst = ((sum + n / 2) / n) as u8;
             }
         }
     }
@@ -153,13 +153,7 @@ pub fn v4l2_devices() -> Vec<u32> {
     let mut out: Vec<u32> = std::fs::read_dir("/dev")
         .map(|d| {
             d.flatten()
-                .filter_map(|e| {
-                    e.file_name()
-                        .to_str()?
-                        .strip_prefix("video")?
-                        .parse()
-                        .ok()
-                })
+                .filter_map(|e| e.file_name().to_str()?.strip_prefix("video")?.parse().ok())
                 .collect()
         })
         .unwrap_or_default();
@@ -185,7 +179,9 @@ fn found_list() -> String {
 /// exist, cannot be opened, or this build has no camera support.
 pub fn open(cfg: &CameraConfig, clock: SharedClock) -> anyhow::Result<Arc<dyn FrameSource>> {
     let Some(index) = cfg.device else {
-        anyhow::bail!("no camera given: a real car needs `--camera N` (the V4L2 device /dev/videoN)");
+        anyhow::bail!(
+            "no camera given: a real car needs `--camera N` (the V4L2 device /dev/videoN)"
+        );
     };
     let dev = format!("/dev/video{index}");
     if !std::path::Path::new(&dev).exists() {
@@ -305,16 +301,23 @@ mod capture {
         clock: SharedClock,
         ready: mpsc::Sender<Result<String, String>>,
     ) {
-        let format = RequestedFormat::new::<RgbFormat>(RequestedFormatType::AbsoluteHighestFrameRate);
+        let format =
+            RequestedFormat::new::<RgbFormat>(RequestedFormatType::AbsoluteHighestFrameRate);
         let mut camera = match nokhwa::Camera::new(CameraIndex::Index(index), format) {
             Ok(c) => c,
             Err(e) => {
-                ready.send(Err(format!("cannot open /dev/video{index}: {e}"))).ok();
+                ready
+                    .send(Err(format!("cannot open /dev/video{index}: {e}")))
+                    .ok();
                 return;
             }
         };
         if let Err(e) = camera.open_stream() {
-            ready.send(Err(format!("cannot start streaming from /dev/video{index}: {e}"))).ok();
+            ready
+                .send(Err(format!(
+                    "cannot start streaming from /dev/video{index}: {e}"
+                )))
+                .ok();
             return;
         }
         let mut ready = Some((ready, camera.camera_format().to_string()));
@@ -337,7 +340,8 @@ mod capture {
                 Err(e) => {
                     failures += 1;
                     if let Some((tx, _)) = ready.take() {
-                        tx.send(Err(format!("cannot capture from /dev/video{index}: {e}"))).ok();
+                        tx.send(Err(format!("cannot capture from /dev/video{index}: {e}")))
+                            .ok();
                         return;
                     }
                     if failures == 1 || failures.is_power_of_two() {

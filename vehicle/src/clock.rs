@@ -14,9 +14,10 @@ pub trait Clock: Send + Sync + std::fmt::Debug {
     fn now(&self) -> Duration;
     /// Seconds since the UNIX epoch at this clock's epoch (for candump log timestamps).
     fn epoch_unix_s(&self) -> f64;
-    /// Wall-clock seconds since the UNIX epoch of the clock time `t`.
-    fn unix_s(&self, t: Duration) -> f64 {
-        self.epoch_unix_s() + t.as_secs_f64()
+    /// Wall-clock microseconds since the UNIX epoch of the clock time `t`: the epoch rounded
+    /// once, plus `t`, so equal clock times give equal timestamps whatever the epoch.
+    fn unix_us(&self, t: Duration) -> u64 {
+        (self.epoch_unix_s().max(0.0) * 1e6).round() as u64 + t.as_micros() as u64
     }
 }
 
@@ -117,6 +118,9 @@ mod tests {
             c.advance(Duration::from_millis(10));
         }
         assert_eq!(c.now(), Duration::from_secs(180));
-        assert_eq!(c.unix_s(Duration::from_millis(1500)), 1_700_000_001.5);
+        assert_eq!(
+            c.unix_us(Duration::from_millis(1500)),
+            1_700_000_001_500_000
+        );
     }
 }

@@ -11,9 +11,7 @@ use l2d_vehicle::can::protocol::{self, CarReason, Decoder, Message, Node, SysSta
 use l2d_vehicle::can::{CanConfig, CanFrame, CanVehicle, Transport};
 use l2d_vehicle::control::ControlConfig;
 use l2d_vehicle::sim::{SimConfig, SimVehicle};
-use l2d_vehicle::{
-    Action, DisengageReason, EpisodeEnd, EpisodeKind, Vehicle, WatchdogReason,
-};
+use l2d_vehicle::{Action, DisengageReason, EpisodeEnd, EpisodeKind, Vehicle, WatchdogReason};
 
 const SEED: u64 = 11;
 const TICK: Duration = Duration::from_millis(10);
@@ -78,8 +76,13 @@ fn a_zero_policy_drive_matches_the_direct_simulator_within_a_metre() {
         let mut can = can_sim(None);
         can.wait_for_reset(kind).unwrap();
         let (d_can, end_can) = drive(&mut can, go(8.0), 5000);
-        eprintln!("{kind:?}: direct {d_direct:.2} m ({end_direct:?}), CAN {d_can:.2} m ({end_can:?})");
-        assert!(d_direct > 5.0, "the zero policy drives somewhere: {d_direct}");
+        eprintln!(
+            "{kind:?}: direct {d_direct:.2} m ({end_direct:?}), CAN {d_can:.2} m ({end_can:?})"
+        );
+        assert!(
+            d_direct > 5.0,
+            "the zero policy drives somewhere: {d_direct}"
+        );
         assert!(
             (d_direct - d_can).abs() < 1.0,
             "{kind:?}: direct {d_direct} m, over CAN {d_can} m"
@@ -139,7 +142,10 @@ fn a_steering_drive_over_can_matches_the_direct_simulator() {
         );
         assert_eq!(end_direct, Some(EpisodeEnd::RouteComplete));
         assert_eq!(end_can, Some(EpisodeEnd::RouteComplete));
-        assert!((d_direct - d_can).abs() < 1.0, "direct {d_direct} m, CAN {d_can} m");
+        assert!(
+            (d_direct - d_can).abs() < 1.0,
+            "direct {d_direct} m, CAN {d_can} m"
+        );
         assert!(n_direct.abs_diff(n_can) <= 2, "{n_direct} vs {n_can} steps");
     }
 }
@@ -147,7 +153,8 @@ fn a_steering_drive_over_can_matches_the_direct_simulator() {
 #[test]
 fn the_link_status_shows_rates_and_engagement() {
     let mut v = can_sim(None);
-    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
     drive(&mut v, go(5.0), 20);
     let link = v.status().link.unwrap();
     // Three frames each way per 10 ms tick.
@@ -162,7 +169,8 @@ fn a_stalled_policy_stops_the_car_within_200_ms_of_simulated_time() {
     let dir = tmp("stall");
     let log = dir.join("bus.log");
     let mut v = can_sim(Some(&log));
-    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
     let (d, end) = drive(&mut v, go(8.0), 30);
     assert!(end.is_none() && d > 2.0);
     let rig = v.rig().unwrap();
@@ -183,10 +191,17 @@ fn a_stalled_policy_stops_the_car_within_200_ms_of_simulated_time() {
         stopped_at - last_action
     );
     assert!(stopped_at - last_action >= Duration::from_millis(190));
-    assert_eq!(rig.ecu().world().unwrap().speed_kmh(), 0.0, "the car stopped");
+    assert_eq!(
+        rig.ecu().world().unwrap().speed_kmh(),
+        0.0,
+        "the car stopped"
+    );
     // The next step reports the end (and a step after that is refused).
     let s = v.step(go(8.0)).unwrap();
-    assert_eq!(s.end, Some(EpisodeEnd::Watchdog(WatchdogReason::PolicyStale)));
+    assert_eq!(
+        s.end,
+        Some(EpisodeEnd::Watchdog(WatchdogReason::PolicyStale))
+    );
     assert!(v.step(go(8.0)).is_err());
     v.stop().unwrap();
     drop(v);
@@ -222,14 +237,18 @@ fn a_stalled_policy_stops_the_car_within_200_ms_of_simulated_time() {
 #[test]
 fn silent_telemetry_stops_the_car_within_100_ms() {
     let mut v = can_sim(None);
-    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
     drive(&mut v, go(8.0), 20);
     let rig = v.rig().unwrap();
     let car = rig.car_bus();
     car.set_muted(true);
     let muted_at = rig.now();
     let s = v.step(go(8.0)).unwrap();
-    assert_eq!(s.end, Some(EpisodeEnd::Watchdog(WatchdogReason::TelemetryStale)));
+    assert_eq!(
+        s.end,
+        Some(EpisodeEnd::Watchdog(WatchdogReason::TelemetryStale))
+    );
     let rig = v.rig().unwrap();
     let fired = rig.controller().ended_at().unwrap() - muted_at;
     assert!(fired <= Duration::from_millis(100), "{fired:?}");
@@ -243,7 +262,8 @@ fn silent_telemetry_stops_the_car_within_100_ms() {
 #[test]
 fn a_stale_camera_stops_the_car() {
     let mut v = can_sim(None);
-    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
     drive(&mut v, go(8.0), 20);
     let rig = v.rig().unwrap();
     let last_frame = rig.controller().frame().unwrap().time;
@@ -265,7 +285,8 @@ fn a_takeover_ends_the_episode_within_one_tick() {
         (CarReason::Fault, DisengageReason::CarFault),
     ] {
         let mut v = can_sim(None);
-        v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+        v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+            .unwrap();
         drive(&mut v, go(8.0), 15);
         let rig = v.rig().unwrap();
         let t = rig.now();
@@ -284,7 +305,8 @@ fn a_takeover_ends_the_episode_within_one_tick() {
 #[test]
 fn wait_for_reset_waits_for_the_car_to_re_engage() {
     let mut v = can_sim(None);
-    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
     let (_, end) = drive(&mut v, go(8.0), 5000);
     assert!(matches!(end, Some(EpisodeEnd::Disengaged(_))), "{end:?}");
     v.stop().unwrap();
@@ -293,10 +315,15 @@ fn wait_for_reset_waits_for_the_car_to_re_engage() {
     // The safety driver takes 4 s to reset the car and re-engage.
     rig.ecu_mut().set_engage_delay(Duration::from_secs(4));
     let before = rig.now();
-    let obs = v.wait_for_reset(EpisodeKind::Test { start_m: 12.0 }).unwrap();
+    let obs = v
+        .wait_for_reset(EpisodeKind::Test { start_m: 12.0 })
+        .unwrap();
     let rig = v.rig().unwrap();
     let waited = rig.now() - before;
-    assert!(waited >= Duration::from_secs(4), "returned after {waited:?}");
+    assert!(
+        waited >= Duration::from_secs(4),
+        "returned after {waited:?}"
+    );
     assert!(waited < Duration::from_secs(5), "returned after {waited:?}");
     assert!(rig.ecu().engaged());
     assert_eq!(rig.controller().phase(), Phase::Engaged);
@@ -306,6 +333,48 @@ fn wait_for_reset_waits_for_the_car_to_re_engage() {
     // Then it drives again.
     let (d, _) = drive(&mut v, go(8.0), 20);
     assert!(d > 1.0);
+}
+
+#[test]
+fn after_route_complete_a_reset_brings_the_car_to_rest_before_leaving_automation() {
+    let dir = tmp("route");
+    let log = dir.join("bus.log");
+    let mut v = can_sim(Some(&log));
+    let (_, end, _) = keep_lane(&mut v, EpisodeKind::Test { start_m: 235.0 });
+    assert_eq!(end, Some(EpisodeEnd::RouteComplete));
+    let rig = v.rig().unwrap();
+    assert!(
+        rig.ecu().engaged(),
+        "route complete: still engaged, braking"
+    );
+    assert!(rig.controller().speed_kmh() > 5.0);
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
+    drop(v);
+    // On the wire: l2d brakes to rest, then asks to leave automation; the car disengages
+    // with reason REQUESTED at a standstill, and engages again after the reset.
+    let (mut speed, mut left, mut reengaged) = (f32::NAN, None, false);
+    let mut was_engaged = false;
+    for r in read_log(&log).unwrap() {
+        match protocol::parse(&r.frame).unwrap().msg {
+            Message::WheelSpeed(w) => speed = w.mean_kmh(),
+            Message::DbwState(s) => {
+                if was_engaged && !s.engaged && left.is_none() {
+                    assert_eq!(s.reason, CarReason::Requested);
+                    left = Some(speed);
+                }
+                if left.is_some() && s.engaged {
+                    reengaged = true;
+                }
+                was_engaged = s.engaged;
+            }
+            _ => {}
+        }
+    }
+    let left = left.expect("the car left automation");
+    assert!(left <= 0.05, "left automation at {left} km/h, not at rest");
+    assert!(reengaged);
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -339,7 +408,8 @@ fn wait_for_reset_times_out_naming_what_it_waits_for() {
 #[test]
 fn bad_frames_on_the_bus_are_counted_and_change_nothing() {
     let mut v = can_sim(None);
-    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
     drive(&mut v, go(8.0), 10);
     let mut car = v.rig().unwrap().car_bus();
     // A forged "disengaged (brake)" with a bad checksum, a short frame, an unknown id, and a
@@ -380,7 +450,8 @@ fn bad_frames_on_the_bus_are_counted_and_change_nothing() {
 #[test]
 fn a_nan_action_stops_the_car() {
     let mut v = can_sim(None);
-    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
     drive(&mut v, go(8.0), 20);
     let s = v
         .step(Action {
@@ -402,7 +473,8 @@ fn the_candump_log_holds_every_frame_both_ways_and_is_deterministic() {
     for run in 0..2 {
         let log = dir.join(format!("run{run}.log"));
         let mut v = can_sim(Some(&log));
-        v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+        v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+            .unwrap();
         drive(&mut v, go(8.0), 50);
         v.stop().unwrap();
         drop(v);
@@ -416,7 +488,11 @@ fn the_candump_log_holds_every_frame_both_ways_and_is_deterministic() {
             .map(|r| (r.time_us - t0, r.frame))
             .collect::<Vec<_>>()
     };
-    assert_eq!(frames(a), frames(b), "same seed, same frames at the same times");
+    assert_eq!(
+        frames(a),
+        frames(b),
+        "same seed, same frames at the same times"
+    );
     // Every frame follows the protocol, counters in sequence, from both nodes.
     let mut l2d = Decoder::new(Node::L2d);
     let mut dbw = Decoder::new(Node::Dbw);
@@ -442,7 +518,8 @@ fn steering_right_is_a_negative_angle_on_the_wire() {
     let dir = tmp("steer");
     let log = dir.join("bus.log");
     let mut v = can_sim(Some(&log));
-    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
     let right = Action {
         steering: 0.5,
         speed_setpoint_kmh: 5.0,
@@ -534,21 +611,30 @@ fn the_real_time_controller_thread_drives_and_its_watchdog_fires() {
     assert_eq!(v.status().description, "can vcan-test");
     assert!(v.rig().is_none());
     // The safety driver has placed the car; l2d waits for the engagement.
-    ecu.lock().unwrap().reset(EpisodeKind::Test { start_m: 0.0 });
-    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 }).unwrap();
+    ecu.lock()
+        .unwrap()
+        .reset(EpisodeKind::Test { start_m: 0.0 });
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
     assert!(ecu.lock().unwrap().engaged());
     let started = clock.now();
     let (d, end) = drive(&mut v, go(8.0), 20);
     let took = clock.now() - started;
     assert_eq!(end, None);
     assert!(d > 0.5, "drove {d} m");
-    assert!(took >= Duration::from_millis(1900), "20 policy steps took {took:?}");
+    assert!(
+        took >= Duration::from_millis(1900),
+        "20 policy steps took {took:?}"
+    );
     let link = v.status().link.unwrap();
     assert!(link.engaged && link.rx_frames_per_s > 100.0, "{link:?}");
     // The agent stalls for a second: the controller stops the car on its own.
     std::thread::sleep(Duration::from_secs(1));
     let s = v.step(go(8.0)).unwrap();
-    assert_eq!(s.end, Some(EpisodeEnd::Watchdog(WatchdogReason::PolicyStale)));
+    assert_eq!(
+        s.end,
+        Some(EpisodeEnd::Watchdog(WatchdogReason::PolicyStale))
+    );
     v.stop().unwrap();
     assert!(!ecu.lock().unwrap().engaged());
     assert_eq!(ecu.lock().unwrap().reason(), CarReason::Requested);

@@ -3,10 +3,10 @@
 //! generic decoder/encoder driven only by the parsed DBC.
 
 use can_dbc::{ByteOrder, Dbc, MessageId, NumericValue, ValueType};
+use l2d_vehicle::can::CanFrame;
 use l2d_vehicle::can::protocol::{
     self, CarReason, DecodeErrorKind, Decoder, MESSAGES, Message, Node, StopReason, SysState,
 };
-use l2d_vehicle::can::CanFrame;
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
@@ -40,7 +40,11 @@ fn raw_of(sig: &can_dbc::Signal, data: &[u8; 8]) -> i64 {
             for _ in 0..sig.size {
                 let bit = (data[(pos / 8) as usize] >> (pos % 8)) & 1;
                 raw = raw << 1 | u64::from(bit);
-                pos = if pos % 8 == 0 { pos + 15 } else { pos - 1 };
+                pos = if pos.is_multiple_of(8) {
+                    pos + 15
+                } else {
+                    pos - 1
+                };
             }
         }
     }
@@ -74,7 +78,11 @@ fn documented_checksum(id: u32, data: &[u8; 8]) -> u8 {
     for b in bytes {
         crc ^= b;
         for _ in 0..8 {
-            crc = if crc & 0x80 != 0 { (crc << 1) ^ 0x1D } else { crc << 1 };
+            crc = if crc & 0x80 != 0 {
+                (crc << 1) ^ 0x1D
+            } else {
+                crc << 1
+            };
         }
     }
     !crc
@@ -109,7 +117,11 @@ fn the_codec_layouts_are_the_dbcs() {
             "{} cycle time {cycle:?}",
             spec.name
         );
-        assert!(dbc.message_comment(m.id).is_some(), "{} has a comment", spec.name);
+        assert!(
+            dbc.message_comment(m.id).is_some(),
+            "{} has a comment",
+            spec.name
+        );
         assert_eq!(m.signals.len(), spec.signals.len(), "{} signals", spec.name);
         let receiver = match spec.sender {
             Node::L2d => "DBW",
@@ -121,14 +133,21 @@ fn the_codec_layouts_are_the_dbcs() {
             assert_eq!(d.start_bit, u64::from(s.start), "{at} start bit");
             assert_eq!(d.size, u64::from(s.len), "{at} length");
             assert_eq!(d.byte_order, ByteOrder::LittleEndian, "{at} byte order");
-            assert_eq!(d.value_type == ValueType::Signed, s.signed, "{at} signedness");
+            assert_eq!(
+                d.value_type == ValueType::Signed,
+                s.signed,
+                "{at} signedness"
+            );
             assert_eq!(d.factor, s.factor, "{at} factor");
             assert_eq!(d.offset, s.offset, "{at} offset");
             assert_eq!(num(&d.min), s.min, "{at} min");
             assert_eq!(num(&d.max), s.max, "{at} max");
             assert_eq!(d.unit, s.unit, "{at} unit");
             assert_eq!(d.receivers, [receiver], "{at} receivers");
-            assert!(dbc.signal_comment(m.id, &d.name).is_some(), "{at} has a comment");
+            assert!(
+                dbc.signal_comment(m.id, &d.name).is_some(),
+                "{at} has a comment"
+            );
         }
     }
 }
@@ -183,7 +202,10 @@ fn the_value_tables_are_the_codecs_enumerations() {
     .map(|s| (*s as i64, s.dbc_name().to_string()))
     .collect();
     assert_eq!(table(0x0A2, "StopReason"), stops);
-    assert_eq!(table(0x090, "Engaged"), [(0, "DISENGAGED".into()), (1, "ENGAGED".into())]);
+    assert_eq!(
+        table(0x090, "Engaged"),
+        [(0, "DISENGAGED".into()), (1, "ENGAGED".into())]
+    );
     // Every enumerated signal's DBC range is exactly its table.
     for m in &dbc.messages {
         for s in &m.signals {
@@ -227,7 +249,9 @@ fn message_of(id: u16, v: &[f64]) -> Message {
                 CarReason::Fault,
             ][e(v[2]) as usize],
         }),
-        ids::STEER_CMD => Message::SteerCmd(SteerCmd { angle_deg: v[0] as f32 }),
+        ids::STEER_CMD => Message::SteerCmd(SteerCmd {
+            angle_deg: v[0] as f32,
+        }),
         ids::PEDAL_CMD => Message::PedalCmd(PedalCmd {
             throttle_pct: v[0] as f32,
             brake_pct: v[1] as f32,
@@ -252,7 +276,9 @@ fn message_of(id: u16, v: &[f64]) -> Message {
             rear_left_kmh: v[0] as f32,
             rear_right_kmh: v[1] as f32,
         }),
-        ids::STEER_REPORT => Message::SteerReport(SteerReport { angle_deg: v[0] as f32 }),
+        ids::STEER_REPORT => Message::SteerReport(SteerReport {
+            angle_deg: v[0] as f32,
+        }),
         _ => unreachable!(),
     }
 }
@@ -316,7 +342,12 @@ fn frames_go_both_ways_between_the_codec_and_a_generic_dbc_decoder() {
             assert_eq!(u64::from(f.len), m.size);
             for (s, want) in payload.iter().zip(&values) {
                 let got = raw_of(s, &f.data) as f64 * s.factor + s.offset;
-                assert!((want - got).abs() < s.factor * 0.01, "{}.{}", m.name, s.name);
+                assert!(
+                    (want - got).abs() < s.factor * 0.01,
+                    "{}.{}",
+                    m.name,
+                    s.name
+                );
             }
             assert_eq!(raw_of(counter_sig, &f.data), i64::from(counter));
             assert_eq!(

@@ -22,8 +22,9 @@ impl CandumpWriter {
     pub fn create(path: impl AsRef<Path>) -> Result<CandumpWriter> {
         let path = path.as_ref().to_path_buf();
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("cannot create the folder of CAN log {}", path.display()))?;
+            std::fs::create_dir_all(dir).with_context(|| {
+                format!("cannot create the folder of CAN log {}", path.display())
+            })?;
         }
         let file = File::create(&path)
             .with_context(|| format!("cannot create CAN log {}", path.display()))?;
@@ -39,10 +40,10 @@ impl CandumpWriter {
         &self.path
     }
 
-    /// Append one frame seen on `interface` at `unix_s` seconds since the UNIX epoch.
-    pub fn write(&mut self, unix_s: f64, interface: &str, frame: &CanFrame) -> Result<()> {
+    /// Append one frame seen on `interface` at `unix_us` microseconds since the UNIX epoch.
+    pub fn write(&mut self, unix_us: u64, interface: &str, frame: &CanFrame) -> Result<()> {
         self.out
-            .write_all(line(unix_s, interface, frame).as_bytes())
+            .write_all(line(unix_us, interface, frame).as_bytes())
             .with_context(|| format!("cannot write CAN log {}", self.path.display()))?;
         self.unflushed += 1;
         if self.unflushed >= 1000 {
@@ -68,9 +69,9 @@ impl Drop for CandumpWriter {
     }
 }
 
-/// One log line, with its newline.
-pub fn line(unix_s: f64, interface: &str, frame: &CanFrame) -> String {
-    let us = (unix_s.max(0.0) * 1e6).round() as u64;
+/// One log line, with its newline; `unix_us` is microseconds since the UNIX epoch.
+pub fn line(unix_us: u64, interface: &str, frame: &CanFrame) -> String {
+    let us = unix_us;
     format!(
         "({}.{:06}) {interface} {frame}\n",
         us / 1_000_000,
@@ -106,13 +107,18 @@ pub fn parse_line(line: &str) -> Result<LogRecord> {
         .strip_prefix('(')
         .and_then(|t| t.strip_suffix(')'))
         .ok_or_else(|| bad("timestamp not in parentheses"))?;
-    let (s, us) = ts.split_once('.').ok_or_else(|| bad("timestamp without '.'"))?;
+    let (s, us) = ts
+        .split_once('.')
+        .ok_or_else(|| bad("timestamp without '.'"))?;
     if us.len() != 6 || !us.bytes().all(|b| b.is_ascii_digit()) {
         return Err(bad("timestamp needs exactly 6 decimals"));
     }
     let time_us = s.parse::<u64>().map_err(|_| bad("timestamp seconds"))? * 1_000_000
-        + us.parse::<u64>().map_err(|_| bad("timestamp microseconds"))?;
-    let (id, data) = frame.split_once('#').ok_or_else(|| bad("frame without '#'"))?;
+        + us.parse::<u64>()
+            .map_err(|_| bad("timestamp microseconds"))?;
+    let (id, data) = frame
+        .split_once('#')
+        .ok_or_else(|| bad("frame without '#'"))?;
     if data.starts_with('#') {
         return Err(bad("CAN FD frames are not supported"));
     }
@@ -184,11 +190,11 @@ mod tests {
     fn lines_follow_the_candump_log_format() {
         let f = CanFrame::new(0x123, &[0x11, 0x22, 0x33, 0x44, 0x55, 0x66, 0x77, 0x88]);
         assert_eq!(
-            line(1_700_000_000.123456, "can0", &f),
+            line(1_700_000_000_123_456, "can0", &f),
             "(1700000000.123456) can0 123#1122334455667788\n"
         );
         assert_eq!(
-            line(1_700_000_000.25, "sim", &CanFrame::new(0x0A0, &[0xAB])),
+            line(1_700_000_000_250_000, "sim", &CanFrame::new(0x0A0, &[0xAB])),
             "(1700000000.250000) sim 0A0#AB\n"
         );
     }
@@ -211,7 +217,8 @@ mod tests {
         {
             let mut w = CandumpWriter::create(&path).unwrap();
             for (i, f) in frames.iter().enumerate() {
-                w.write(1_700_000_000.0 + i as f64 * 0.01, "can0", f).unwrap();
+                w.write(1_700_000_000_000_000 + i as u64 * 10_000, "can0", f)
+                    .unwrap();
             }
         }
         let back = read_log(&path).unwrap();

@@ -23,9 +23,7 @@ use super::protocol::{
 use super::transport::Transport;
 use crate::camera::{Frame, FrameSource};
 use crate::control::{ActionLimiter, ControlConfig, SpeedController};
-use crate::{
-    Action, EpisodeEnd, Image, LinkStatus, Observation, WatchdogReason,
-};
+use crate::{Action, EpisodeEnd, Image, LinkStatus, Observation, WatchdogReason};
 
 /// Below this measured speed the car counts as at rest, km/h.
 const AT_REST_KMH: f32 = 0.05;
@@ -264,7 +262,11 @@ impl Controller {
             .is_none_or(|t| now.saturating_sub(t) >= Duration::from_secs(1))
         {
             self.last_warning = Some(now);
-            tracing::warn!("{msg} ({} refused so far: {})", self.decoder.stats().total(), self.decoder.stats());
+            tracing::warn!(
+                "{msg} ({} refused so far: {})",
+                self.decoder.stats().total(),
+                self.decoder.stats()
+            );
         }
     }
 
@@ -375,9 +377,8 @@ impl Controller {
         {
             return Some(EpisodeEnd::Disengaged(s.reason.disengage_reason()));
         }
-        let stale = |t: Option<Duration>, limit: Duration| {
-            t.is_none_or(|t| now.saturating_sub(t) >= limit)
-        };
+        let stale =
+            |t: Option<Duration>, limit: Duration| t.is_none_or(|t| now.saturating_sub(t) >= limit);
         if stale(self.action.map(|a| a.1), self.set.policy_timeout) {
             return Some(EpisodeEnd::Watchdog(WatchdogReason::PolicyStale));
         }
@@ -392,7 +393,10 @@ impl Controller {
         {
             return Some(EpisodeEnd::Watchdog(WatchdogReason::TelemetryStale));
         }
-        if stale(self.camera.latest().map(|f| f.time), self.set.camera_timeout) {
+        if stale(
+            self.camera.latest().map(|f| f.time),
+            self.set.camera_timeout,
+        ) {
             return Some(EpisodeEnd::Watchdog(WatchdogReason::CameraStale));
         }
         if self.ctl.over_speed_limit(self.speed_kmh()) {

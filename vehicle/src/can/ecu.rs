@@ -230,7 +230,7 @@ impl SimEcu {
         let period_ticks = (self.camera_period.as_secs_f64() / dt.as_secs_f64().max(1e-9))
             .round()
             .max(1.0) as u64;
-        if self.engaged && !self.camera_frozen && self.engaged_ticks % period_ticks == 0 {
+        if self.engaged && !self.camera_frozen && self.engaged_ticks.is_multiple_of(period_ticks) {
             let world = self.world.as_ref().expect("engaged with a world");
             world.render(&mut self.frame);
             self.camera.publish(self.frame.clone(), now);

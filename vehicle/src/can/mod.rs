@@ -10,6 +10,7 @@
 //! `0x0A1 PEDAL_CMD`, `0x0A2 L2D_HEARTBEAT` (l2d: steering angle, throttle/brake, state),
 //! `0x0B0 WHEEL_SPEED`, `0x0B1 STEER_REPORT` (car: rear wheel speeds, steering angle).
 
+pub mod bench;
 pub mod candump;
 pub mod controller;
 pub mod ecu;

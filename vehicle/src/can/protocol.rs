@@ -61,6 +61,7 @@ pub struct SignalSpec {
 }
 
 impl SignalSpec {
+    #[allow(clippy::too_many_arguments)] // one row of the signal table
     const fn new(
         name: &'static str,
         start: u8,
@@ -332,9 +333,10 @@ impl CarReason {
             CarReason::SteeringOverride => DisengageReason::SteeringOverride,
             CarReason::ModeSwitch => DisengageReason::ModeSwitch,
             CarReason::EmergencyStop => DisengageReason::EmergencyStop,
-            CarReason::None | CarReason::CommandTimeout | CarReason::Requested | CarReason::Fault => {
-                DisengageReason::CarFault
-            }
+            CarReason::None
+            | CarReason::CommandTimeout
+            | CarReason::Requested
+            | CarReason::Fault => DisengageReason::CarFault,
         }
     }
 
@@ -529,10 +531,7 @@ impl Message {
             ],
             Message::SteerCmd(m) => vec![f64::from(m.angle_deg)],
             Message::PedalCmd(m) => vec![f64::from(m.throttle_pct), f64::from(m.brake_pct)],
-            Message::Heartbeat(m) => vec![
-                f64::from(m.state as u8),
-                f64::from(m.stop_reason as u8),
-            ],
+            Message::Heartbeat(m) => vec![f64::from(m.state as u8), f64::from(m.stop_reason as u8)],
             Message::WheelSpeed(m) => vec![f64::from(m.rear_left_kmh), f64::from(m.rear_right_kmh)],
             Message::SteerReport(m) => vec![f64::from(m.angle_deg)],
         }
@@ -1024,7 +1023,10 @@ mod tests {
         f.data[7] = checksum(0x0B0, &f.data);
         let e = parse(&f).unwrap_err();
         assert_eq!(e.kind, DecodeErrorKind::OutOfRange);
-        assert!(e.to_string().contains("WHEEL_SPEED.WheelSpeedRR = 300"), "{e}");
+        assert!(
+            e.to_string().contains("WHEEL_SPEED.WheelSpeedRR = 300"),
+            "{e}"
+        );
         f.data[7] ^= 0xFF;
         let e = parse(&f).unwrap_err();
         assert!(e.to_string().contains("WHEEL_SPEED: checksum"), "{e}");

@@ -85,8 +85,7 @@ pub struct BusEnd {
 impl BusEnd {
     /// Fault injection: while muted, what this end sends is lost (a dead node, a cut wire).
     pub fn set_muted(&self, muted: bool) {
-        self.muted
-            .store(muted, std::sync::atomic::Ordering::SeqCst);
+        self.muted.store(muted, std::sync::atomic::Ordering::SeqCst);
     }
 
     /// Frames dropped because this end did not read them in time.
@@ -163,10 +162,7 @@ pub fn open_error_message(iface: &str, err: &io::Error) -> String {
         Some(1) | Some(13) => "permission denied".into(),
         _ => "the CAN socket could not be opened".into(),
     };
-    format!(
-        "CAN interface {iface}: {err}: {cause}; {}",
-        hints(iface)
-    )
+    format!("CAN interface {iface}: {err}: {cause}; {}", hints(iface))
 }
 
 /// A Linux SocketCAN interface, through the `socketcan` crate, non-blocking.
@@ -177,7 +173,9 @@ pub struct SocketCan {
 
 impl std::fmt::Debug for SocketCan {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("SocketCan").field("iface", &self.iface).finish()
+        f.debug_struct("SocketCan")
+            .field("iface", &self.iface)
+            .finish()
     }
 }
 
@@ -205,8 +203,9 @@ impl SocketCan {
         {
             anyhow::bail!("CAN interface {iface} is down; {}", hints(iface));
         }
-        sock.set_nonblocking(true)
-            .with_context(|| format!("CAN interface {iface}: cannot make the socket non-blocking"))?;
+        sock.set_nonblocking(true).with_context(|| {
+            format!("CAN interface {iface}: cannot make the socket non-blocking")
+        })?;
         Ok(SocketCan {
             sock,
             iface: iface.to_string(),
@@ -312,7 +311,7 @@ impl<T: Transport> Logged<T> {
 
     fn record(&mut self, frame: &CanFrame) {
         if let Some(w) = &mut self.log {
-            let t = self.clock.unix_s(self.clock.now());
+            let t = self.clock.unix_us(self.clock.now());
             if let Err(e) = w.write(t, self.inner.interface(), frame) {
                 tracing::error!("{e:#}; CAN logging stopped");
                 self.log = None;

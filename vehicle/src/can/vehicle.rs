@@ -383,6 +383,12 @@ impl CanVehicle {
         sim: &SimConfig,
         run_seed: u64,
     ) -> Result<CanVehicle> {
+        if let Some(n) = cam.device {
+            bail!(
+                "camera {n}: `--camera` is for a real car; `--can-interface sim` renders the \
+                 simulated camera (drop `--camera {n}`, or give a real CAN interface)"
+            );
+        }
         let rig = SimRig::new(can, ctl, cam, sim, run_seed)?;
         Ok(CanVehicle {
             link: Link::Sim(Box::new(rig)),
@@ -398,11 +404,20 @@ impl CanVehicle {
         })
     }
 
-    /// A real car on SocketCAN interface `can.interface` with V4L2 camera `cam.device`.
+    /// A real car on SocketCAN interface `can.interface` with V4L2 camera `cam.device`. The
+    /// camera given is opened first, then the interface; without a camera the interface is
+    /// still checked first, so each error names what is missing.
     pub fn open(can: &CanConfig, ctl: &ControlConfig, cam: &CameraConfig) -> Result<CanVehicle> {
         let clock = Arc::new(RealClock::new());
+        let camera = cam
+            .device
+            .map(|_| camera::open(cam, clock.clone()))
+            .transpose()?;
         let transport = SocketCan::open(&can.interface)?;
-        let camera = camera::open(cam, clock.clone())?;
+        let camera = match camera {
+            Some(c) => c,
+            None => camera::open(cam, clock.clone())?,
+        };
         Self::with_transport(can, ctl, cam, Box::new(transport), camera, clock)
     }
 
@@ -433,10 +448,7 @@ impl CanVehicle {
             end_reported: false,
         };
         let wait = Duration::from_secs_f32(can.connect_timeout_s.max(0.0));
-        if !v
-            .link
-            .run_until(wait, |c| c.telemetry().state.is_some())?
-        {
+        if !v.link.run_until(wait, |c| c.telemetry().state.is_some())? {
             let report = v.link.peek(car_report).unwrap_or_default();
             bail!(
                 "CAN interface {iface}: no valid DBW_STATE (0x090) frame from the drive-by-wire \
@@ -487,7 +499,11 @@ impl CanVehicle {
     }
 
     fn check_link(&mut self) -> Result<()> {
-        if let Some(e) = self.link.peek(|c| c.link_error().map(str::to_owned)).flatten() {
+        if let Some(e) = self
+            .link
+            .peek(|c| c.link_error().map(str::to_owned))
+            .flatten()
+        {
             bail!("{e}");
         }
         Ok(())
@@ -555,8 +571,7 @@ impl Vehicle for CanVehicle {
         self.last_odo = 0.0;
         self.end_reported = false;
         let (w, h) = (self.width, self.height);
-        self.link
-            .with(|c, _| c.observation(w, h))
+        self.link.with(|c, _| c.observation(w, h))
     }
 
     fn step(&mut self, action: Action) -> Result<Step> {
@@ -597,9 +612,10 @@ impl Vehicle for CanVehicle {
             bail!("{}: the car is not engaged", self.interface());
         };
         let wait = 4 * self.policy_step;
-        if !self.link.run_until(wait, |c| {
-            c.end().is_some() || c.episode_ticks() >= target
-        })? {
+        if !self
+            .link
+            .run_until(wait, |c| c.end().is_some() || c.episode_ticks() >= target)?
+        {
             bail!(
                 "{}: the controller did not complete a policy step within {} ms",
                 self.interface(),
@@ -645,12 +661,14 @@ impl Vehicle for CanVehicle {
     fn status(&self) -> VehicleStatus {
         VehicleStatus {
             description: self.description.clone(),
-            link: Some(self.link.peek(|c| c.link_status()).unwrap_or_else(|| {
-                LinkStatus {
-                    interface: self.can.interface.clone(),
-                    ..Default::default()
-                }
-            })),
+            link: Some(
+                self.link
+                    .peek(|c| c.link_status())
+                    .unwrap_or_else(|| LinkStatus {
+                        interface: self.can.interface.clone(),
+                        ..Default::default()
+                    }),
+            ),
         }
     }
 }
