@@ -100,8 +100,8 @@ fn mean_colour(
     let mut n = 0;
     for (k, s) in surf.iter().enumerate() {
         if pick(s) {
-            for c in 0..3 {
-                sum[c] += img.data[3 * k + c] as f64;
+            for (acc, v) in sum.iter_mut().zip(&img.data[3 * k..3 * k + 3]) {
+                *acc += *v as f64;
             }
             n += 1;
         }
@@ -381,7 +381,13 @@ fn training_roads_depend_only_on_the_episode_index() {
 /// episode continues from where the car stopped. Returns metres per disengagement and the
 /// distance of the first episode.
 fn test_drive(seed: u64, mut policy: impl FnMut(&GroundTruth) -> Action) -> (f32, f32, usize) {
-    let mut v = car(seed);
+    // The policies here never look at the frame: a tiny one keeps the test fast.
+    let cam = CameraConfig {
+        width: 8,
+        height: 8,
+        ..Default::default()
+    };
+    let mut v = SimVehicle::new(&SimConfig::default(), &cam, &ControlConfig::default(), seed);
     let mut start = 0.0_f32;
     let mut disengagements = 0;
     let mut first = None;
