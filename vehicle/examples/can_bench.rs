@@ -25,14 +25,18 @@ fn main() -> anyhow::Result<()> {
     for round in 0..3 {
         let direct = l2d_vehicle::sim::bench::steps_per_second(&sim, &cam, &ctl, 1, d)?;
         let over_can = l2d_vehicle::can::bench::steps_per_second(&can, &ctl, &cam, &sim, 1, d)?;
+        let per_cpu = |r: &l2d_vehicle::sim::bench::BenchResult| {
+            r.steps_per_cpu_s()
+                .map_or_else(|| "?".into(), |v| format!("{v:.0}"))
+        };
         println!(
-            "round {round}: direct {:.0} steps/s ({} steps, {} episodes); over the sim CAN bus {:.0} steps/s ({} steps, {} episodes)",
+            "round {round}: direct {:.0} steps/s ({} per CPU second, {} steps); over the sim CAN bus {:.0} steps/s ({} per CPU second, {} steps)",
             direct.steps_per_s,
+            per_cpu(&direct),
             direct.steps,
-            direct.episodes,
             over_can.steps_per_s,
-            over_can.steps,
-            over_can.episodes
+            per_cpu(&over_can),
+            over_can.steps
         );
     }
     Ok(())

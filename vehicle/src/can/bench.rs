@@ -8,7 +8,7 @@ use super::{CanConfig, CanVehicle};
 use crate::camera::CameraConfig;
 use crate::control::ControlConfig;
 use crate::sim::SimConfig;
-use crate::sim::bench::{BenchResult, lane_follower};
+use crate::sim::bench::{BenchResult, lane_follower, thread_cpu_seconds};
 use crate::{EpisodeKind, GroundTruth, Vehicle};
 
 /// Drive training episodes over the simulated CAN bus for at least `duration` (and 200
@@ -27,6 +27,7 @@ pub fn steps_per_second(
         ..can.clone()
     };
     let mut car = CanVehicle::new(&can, ctl, cam, sim, seed)?;
+    let cpu0 = thread_cpu_seconds();
     let start = Instant::now();
     let (mut steps, mut episodes) = (0_u64, 0_u64);
     'outer: loop {
@@ -46,10 +47,15 @@ pub fn steps_per_second(
         }
     }
     let seconds = start.elapsed().as_secs_f64();
+    let cpu_seconds = match (cpu0, thread_cpu_seconds()) {
+        (Some(a), Some(b)) => Some(b - a),
+        _ => None,
+    };
     Ok(BenchResult {
         steps,
         episodes,
         seconds,
         steps_per_s: steps as f64 / seconds,
+        cpu_seconds,
     })
 }
