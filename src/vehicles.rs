@@ -15,6 +15,12 @@ pub fn build(cfg: &Config) -> Result<Box<dyn Vehicle>> {
             &cfg.control,
             cfg.seed,
         ))),
-        VehicleKind::Can => anyhow::bail!("the CAN car is not wired yet"),
+        VehicleKind::Can => Ok(Box::new(l2d_vehicle::can::CanVehicle::new(
+            &cfg.can,
+            &cfg.control,
+            &cfg.camera,
+            &cfg.sim,
+            cfg.seed,
+        )?)),
     }
 }
