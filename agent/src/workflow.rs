@@ -601,6 +601,10 @@ impl Agent {
                 || last_telemetry.is_none_or(|t| now.duration_since(t) >= telemetry_every)
             {
                 last_telemetry = Some(now);
+                let status = self.vehicle.status();
+                if status.link.is_some() {
+                    self.emit(Event::Vehicle(status));
+                }
                 self.emit(Event::Telemetry(Box::new(Telemetry {
                     task,
                     index,
