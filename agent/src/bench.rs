@@ -12,7 +12,8 @@
 //! once at start-up, e.g. `RAYON_NUM_THREADS=2`, which candle reads too).
 
 use crate::conv::conv_stack;
-use crate::kernels::{Adam, AdamConfig, soft_update};
+use crate::kernels::soft_update;
+use crate::optim::{Adam, AdamParams};
 use candle_core::{Device, Result, Tensor, Var};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -213,16 +214,18 @@ impl Agent {
                 .map(|t| t.copy())
                 .collect::<Result<Vec<_>>>()?,
         );
-        let cfg = AdamConfig {
-            clip_norm: Some(10.0),
-            ..AdamConfig::default()
+        let cfg = AdamParams {
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
         };
         // encoder + critic, and the actor
         let critic_vars = (0..8).chain(12..16).map(|i| vars[i].clone()).collect();
         let actor_vars = (8..12).map(|i| vars[i].clone()).collect();
         Ok(Agent {
-            opt_critic: Adam::new(critic_vars, cfg)?,
-            opt_actor: Adam::new(actor_vars, cfg)?,
+            opt_critic: Adam::new(critic_vars, cfg),
+            opt_actor: Adam::new(actor_vars, cfg),
             vars,
             online,
             target,
@@ -256,7 +259,7 @@ impl Agent {
         let lc = (q - y)?.sqr()?.mean_all()?;
         let g = lc.backward()?;
         lap(1);
-        self.opt_critic.step(&g)?;
+        self.opt_critic.step(&g, Some(10.0)).map_err(|e| candle_core::Error::Msg(format!("{e:#}")))?;
         drop(g);
         lap(2);
         let fa = f.detach();
@@ -264,7 +267,7 @@ impl Agent {
         let la = self.online.critic(&fa, &b.sc, &a)?.mean_all()?.neg()?;
         let g = la.backward()?;
         lap(3);
-        self.opt_actor.step(&g)?;
+        self.opt_actor.step(&g, Some(10.0)).map_err(|e| candle_core::Error::Msg(format!("{e:#}")))?;
         drop(g);
         lap(4);
         soft_update(&self.target.0, &self.online.0, self.tau)?;

@@ -67,7 +67,7 @@ use serde::{Deserialize, Serialize};
 use crate::batch;
 use crate::nets::{EncoderDef, EncoderKind, HeadDef, TargetGroup, VarGroup};
 use crate::noise::{OuNoise, noise_scale};
-use crate::optim::{Adam, AdamParams, AdamState, clip_grad_norm, grad_norm};
+use crate::optim::{Adam, AdamParams, AdamState};
 use crate::replay::{Replay, ReplaySnapshot, SlotSpec, SnapshotMemory};
 
 /// How the pure exploration episodes act.
@@ -869,12 +869,8 @@ impl Learner {
             .flatten_all()?
             .to_vec1::<f32>()?;
         let critic_loss = loss.to_scalar::<f32>()?;
-        let mut grads = loss.backward()?;
-        let critic_grad_norm = match self.cfg.grad_clip {
-            Some(max) => clip_grad_norm(&mut grads, self.critic_opt.vars(), max)?,
-            None => grad_norm(&grads, self.critic_opt.vars())?,
-        };
-        self.critic_opt.step(&grads)?;
+        let grads = loss.backward()?;
+        let critic_grad_norm = self.critic_opt.step(&grads, self.cfg.grad_clip)?;
         drop(grads);
         self.replay.update_priorities(&b.slots, &td0);
         let q_mean = (y.sum_all()?.to_scalar::<f32>()? + td0.iter().sum::<f32>()) / n as f32;
@@ -907,12 +903,8 @@ impl Learner {
                 .critic_head
                 .forward(&self.critics[0].detached(), &Tensor::cat(&[&fd, &a], 1)?)?;
             let loss = q.mean_all()?.neg()?;
-            let mut grads = loss.backward()?;
-            let norm = match self.cfg.grad_clip {
-                Some(max) => clip_grad_norm(&mut grads, self.actor_opt.vars(), max)?,
-                None => grad_norm(&grads, self.actor_opt.vars())?,
-            };
-            self.actor_opt.step(&grads)?;
+            let grads = loss.backward()?;
+            let norm = self.actor_opt.step(&grads, self.cfg.grad_clip)?;
             out.actor_loss = Some(loss.to_scalar::<f32>()?);
             out.actor_grad_norm = Some(norm as f32);
             out.actor_pre_tanh_abs = Some(pre.abs()?.mean_all()?.to_scalar::<f32>()?);
@@ -951,11 +943,13 @@ impl Learner {
         let targets = self
             .groups()
             .zip(self.targets())
-            .map(|(g, t)| GroupValues {
-                name: g.name.clone(),
-                values: t.values.clone(),
+            .map(|(g, t)| {
+                Ok(GroupValues {
+                    name: g.name.clone(),
+                    values: t.values()?,
+                })
             })
-            .collect();
+            .collect::<Result<_>>()?;
         Ok(LearnerSnapshot {
             spec: self.spec,
             online,
@@ -1005,7 +999,7 @@ impl Learner {
         let mut targets: Vec<TargetGroup> = groups
             .iter()
             .zip(&s.targets)
-            .map(|(g, v)| TargetGroup::from_values(g, v.values.clone()))
+            .map(|(g, v)| TargetGroup::from_values(g, &v.values))
             .collect::<Result<_>>()?;
         self.t_critics = targets.split_off(2);
         self.t_actor = targets.pop().expect("actor target");
@@ -1065,7 +1059,7 @@ impl Learner {
                 tv.push(take(format!("target.{}.{}", g.name, p.name), &p.shape)?);
             }
             online.push(on);
-            targets.push(TargetGroup::from_values(g, tv)?);
+            targets.push(TargetGroup::from_values(g, &tv)?);
         }
         for (g, v) in groups.iter().zip(&online) {
             g.set_values(v)?;

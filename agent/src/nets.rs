@@ -17,7 +17,8 @@ use candle_core::{D, Device, Tensor, Var};
 use rand::RngExt;
 use rand_pcg::Pcg64Mcg;
 
-use crate::conv::conv3x3s2;
+use crate::conv::conv_stack;
+use crate::kernels;
 
 /// How a parameter starts.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -224,11 +225,11 @@ impl EncoderDef {
         let mut x = x.clone();
         match &self.kind {
             EncoderKind::Conv { layers, .. } => {
-                for _ in 0..*layers {
-                    x = conv3x3s2(&x, &p[k], &p[k + 1])?.relu()?;
-                    k += 2;
-                }
-                x = x.flatten_from(1)?;
+                // One fused op for all layers (conv → ReLU each, flattened): see crate::conv.
+                let pairs: Vec<(&Tensor, &Tensor)> =
+                    (0..*layers).map(|l| (&p[2 * l], &p[2 * l + 1])).collect();
+                x = conv_stack(&x, &pairs)?;
+                k = 2 * layers;
             }
             EncoderKind::Mlp { hidden, .. } => {
                 for _ in hidden {
@@ -331,41 +332,49 @@ impl VarGroup {
     }
 }
 
-/// A target network: constant tensors with a host copy for soft updates.
-#[derive(Clone, Debug)]
+/// A target network: constant tensors (no gradient, never shared with the online network),
+/// soft-updated in place.
+#[derive(Debug)]
 pub struct TargetGroup {
-    /// Values, flattened, in the online group's `specs` order.
-    pub values: Vec<Vec<f32>>,
-    /// The same values as tensors.
+    /// The values as tensors, in the online group's `specs` order.
     pub tensors: Vec<Tensor>,
 }
 
 impl TargetGroup {
     /// A copy (never shared storage) of `online`.
     pub fn copy_of(online: &VarGroup) -> Result<Self> {
-        Self::from_values(online, online.values()?)
+        let tensors = online
+            .vars
+            .iter()
+            .map(|v| v.as_tensor().detach().copy())
+            .collect::<candle_core::Result<_>>()?;
+        Ok(Self { tensors })
     }
 
     /// Target tensors shaped like `online`'s parameters holding `values`.
-    pub fn from_values(online: &VarGroup, values: Vec<Vec<f32>>) -> Result<Self> {
+    pub fn from_values(online: &VarGroup, values: &[Vec<f32>]) -> Result<Self> {
         let tensors = online
             .specs
             .iter()
-            .zip(&values)
+            .zip(values)
             .map(|(s, v)| Tensor::from_slice(v, s.shape.clone(), &Device::Cpu))
             .collect::<candle_core::Result<_>>()?;
-        Ok(Self { values, tensors })
+        Ok(Self { tensors })
     }
 
-    /// `target ← τ·online + (1 − τ)·target`.
+    /// The values, flattened, in `specs` order.
+    pub fn values(&self) -> Result<Vec<Vec<f32>>> {
+        Ok(self
+            .tensors
+            .iter()
+            .map(|t| t.flatten_all()?.to_vec1::<f32>())
+            .collect::<candle_core::Result<_>>()?)
+    }
+
+    /// `target ← target + τ·(online − target)`, in place.
     pub fn soft_update(&mut self, online: &VarGroup, tau: f32) -> Result<()> {
-        let on = online.values()?;
-        for (t, o) in self.values.iter_mut().zip(&on) {
-            for (t, o) in t.iter_mut().zip(o) {
-                *t = tau * o + (1.0 - tau) * *t;
-            }
-        }
-        *self = Self::from_values(online, std::mem::take(&mut self.values))?;
+        let on: Vec<Tensor> = online.vars.iter().map(|v| v.as_tensor().clone()).collect();
+        kernels::soft_update(&self.tensors, &on, tau)?;
         Ok(())
     }
 }
@@ -427,7 +436,7 @@ mod tests {
         let mut rng = Pcg64Mcg::seed_from_u64(1);
         let on = VarGroup::init("critic", h.specs(), &mut rng).unwrap();
         let mut t = TargetGroup::copy_of(&on).unwrap();
-        let before = t.values.clone();
+        let before = t.values().unwrap();
         let moved: Vec<Vec<f32>> = before
             .iter()
             .map(|v| v.iter().map(|x| x + 1.0).collect())
