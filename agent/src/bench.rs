@@ -259,7 +259,9 @@ impl Agent {
         let lc = (q - y)?.sqr()?.mean_all()?;
         let g = lc.backward()?;
         lap(1);
-        self.opt_critic.step(&g, Some(10.0)).map_err(|e| candle_core::Error::Msg(format!("{e:#}")))?;
+        self.opt_critic
+            .step(&g, Some(10.0))
+            .map_err(|e| candle_core::Error::Msg(format!("{e:#}")))?;
         drop(g);
         lap(2);
         let fa = f.detach();
@@ -267,7 +269,9 @@ impl Agent {
         let la = self.online.critic(&fa, &b.sc, &a)?.mean_all()?.neg()?;
         let g = la.backward()?;
         lap(3);
-        self.opt_actor.step(&g, Some(10.0)).map_err(|e| candle_core::Error::Msg(format!("{e:#}")))?;
+        self.opt_actor
+            .step(&g, Some(10.0))
+            .map_err(|e| candle_core::Error::Msg(format!("{e:#}")))?;
         drop(g);
         lap(4);
         soft_update(&self.target.0, &self.online.0, self.tau)?;

@@ -97,9 +97,7 @@ fn update(p: &mut [f32], g: Option<&[f32]>, m: &mut [f32], v: &mut [f32], k: Con
     };
     let pmv = p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut());
     match (g, k.scale) {
-        (Some(g), Some(s)) => pmv
-            .zip(g)
-            .for_each(|(((p, m), v), &g)| one(p, m, v, g * s)),
+        (Some(g), Some(s)) => pmv.zip(g).for_each(|(((p, m), v), &g)| one(p, m, v, g * s)),
         (Some(g), None) => pmv.zip(g).for_each(|(((p, m), v), &g)| one(p, m, v, g)),
         (None, _) => pmv.for_each(|((p, m), v)| one(p, m, v, 0.0)),
     }
@@ -391,7 +389,9 @@ mod tests {
             weight_decay: 0.0,
             ..Default::default()
         };
-        let mut theirs = candle_nn::AdamW::new(vec![b.clone()], theirs_params).unwrap();
+        let mut theirs =
+            <candle_nn::AdamW as candle_nn::Optimizer>::new(vec![b.clone()], theirs_params)
+                .unwrap();
         for k in 0..20 {
             let loss = |v: &Var| {
                 (v.as_tensor().sqr().unwrap() * (k as f64 + 1.0))
@@ -430,9 +430,13 @@ mod tests {
             Adam::new(vec![a.clone()], params),
             Adam::new(vec![b.clone()], params),
         );
-        for (k, g) in [[3.0f32, -4.0, 12.0], [0.001, 0.002, -0.001], [-7.0, 0.5, 0.25]]
-            .iter()
-            .enumerate()
+        for (k, g) in [
+            [3.0f32, -4.0, 12.0],
+            [0.001, 0.002, -0.001],
+            [-7.0, 0.5, 0.25],
+        ]
+        .iter()
+        .enumerate()
         {
             let n1 = fused
                 .step(&store(std::slice::from_ref(&a), &[g]), Some(0.5))
