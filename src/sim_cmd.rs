@@ -1,5 +1,6 @@
-//! The simulator's command-line tools: `l2d sim render` (one camera frame to a PNG) and the
-//! simulator part of `l2d bench`. Argument checking happens here so that a bad value gives
+//! The simulator's command-line tools: `l2d sim render` (one camera frame to a PNG), and
+//! `l2d bench` (the simulator's steps/s here; the learner's figures measured by
+//! `l2d_agent::bench`). Argument checking happens here so that a bad value gives
 //! one line on stderr and exit code 2.
 
 use std::path::PathBuf;
@@ -54,12 +55,41 @@ pub struct BenchArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
-    /// Run only this benchmark (`sim`).
+    /// Run only this benchmark: `sim` (simulator steps/s), `optimise` (250 optimisation
+    /// steps of the learner) or `inference` (the actor at batch 1).
     #[arg(long)]
     pub only: Option<String>,
-    /// Seconds each benchmark runs.
+    /// Seconds the simulator benchmark runs.
     #[arg(long, default_value_t = 3.0)]
     pub seconds: f64,
+    /// The learner's input for `optimise` and `inference`, CxHxW (default: 3 channels at the
+    /// camera's size, 3x64x64 by default).
+    #[arg(long, value_name = "CxHxW")]
+    pub input: Option<String>,
+    /// Optimisation steps timed (for quick checks; the figure is for 250).
+    #[arg(long, default_value_t = 250, hide = true)]
+    pub optimise_steps: u32,
+}
+
+/// Parse `CxHxW` (C from 1 to 16, H and W from 3 to 4096: the encoder needs 3×3 at least).
+pub fn parse_input(s: &str) -> anyhow::Result<(usize, usize, usize)> {
+    let bad = || {
+        crate::usage(format!(
+            "invalid --input '{s}': expected CxHxW with C from 1 to 16 and H, W from 3 to 4096, e.g. 3x64x64"
+        ))
+    };
+    let v: Vec<usize> = s
+        .trim()
+        .split(['x', 'X'])
+        .map(|p| p.trim().parse().map_err(|_| bad()))
+        .collect::<anyhow::Result<_>>()?;
+    let [c, h, w] = v[..] else {
+        return Err(bad());
+    };
+    if !(1..=16).contains(&c) || !(3..=4096).contains(&h) || !(3..=4096).contains(&w) {
+        return Err(bad());
+    }
+    Ok((c, h, w))
 }
 
 /// Parse `WxH` (both at least 1, at most 8192).
@@ -132,43 +162,102 @@ fn render(args: &RenderArgs, cfg: &Config) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Run the simulator benchmark of `l2d bench` and print its figure.
+/// Run `l2d bench`: the asked benchmarks (all by default), one JSON object or text lines.
 pub fn run_bench(args: &BenchArgs, cfg: &Config) -> anyhow::Result<()> {
+    const VALID: [&str; 3] = ["sim", "optimise", "inference"];
     if let Some(only) = &args.only
-        && only != "sim"
+        && !VALID.contains(&only.as_str())
     {
         return Err(crate::usage(format!(
-            "unknown benchmark '{only}' (valid: sim)"
+            "unknown benchmark '{only}' (valid: {})",
+            VALID.join(", ")
         )));
     }
+    let want = |b: &str| args.only.as_deref().is_none_or(|o| o == b);
     if !(args.seconds.is_finite() && args.seconds > 0.0) {
         return Err(crate::usage(format!(
             "invalid --seconds {}: expected a positive number",
             args.seconds
         )));
     }
-    let r = l2d_vehicle::sim::bench::steps_per_second(
-        &cfg.sim,
-        &cfg.camera,
-        &cfg.control,
-        cfg.seed,
-        Duration::from_secs_f64(args.seconds),
-    )
-    .context("the simulator benchmark failed")?;
+    if args.optimise_steps == 0 {
+        return Err(crate::usage(
+            "invalid --optimise-steps 0: expected at least 1",
+        ));
+    }
+    let input = match &args.input {
+        Some(s) => parse_input(s)?,
+        None => (3, cfg.camera.height, cfg.camera.width),
+    };
+    let (c, h, w) = input;
+    let input_s = format!("{c}x{h}x{w}");
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let per_cpu = r.steps_per_cpu_s();
-    if args.json {
-        let mut v = serde_json::json!({ "sim_steps_per_s": r.steps_per_s.round(), "cores": cores });
+    let mut v = serde_json::json!({ "cores": cores });
+    let mut text = Vec::new();
+    if want("sim") {
+        let r = l2d_vehicle::sim::bench::steps_per_second(
+            &cfg.sim,
+            &cfg.camera,
+            &cfg.control,
+            cfg.seed,
+            Duration::from_secs_f64(args.seconds),
+        )
+        .context("the simulator benchmark failed")?;
+        let per_cpu = r.steps_per_cpu_s();
+        v["sim_steps_per_s"] = serde_json::json!(r.steps_per_s.round());
         if let Some(c) = per_cpu {
             v["sim_steps_per_cpu_s"] = serde_json::json!(c.round());
         }
+        let cpu = per_cpu.map_or(String::new(), |c| format!(", {c:.0} per CPU-second"));
+        text.push(format!(
+            "sim: {:.0} policy steps/s on one thread{cpu} (64x64 frames, {} steps, {} episodes, {:.1} s)",
+            r.steps_per_s, r.steps, r.episodes, r.seconds
+        ));
+    }
+    if want("optimise") || want("inference") {
+        v["input"] = serde_json::json!(input_s);
+    }
+    if want("optimise") {
+        let bc = l2d_agent::bench::LearnerBenchConfig {
+            steps: args.optimise_steps,
+            ..Default::default()
+        };
+        let r = l2d_agent::bench::learner_optimise(input, &bc)
+            .context("the optimisation benchmark failed")?;
+        let key = if r.steps == 250 {
+            "optimise_250_steps_s".to_string()
+        } else {
+            format!("optimise_{}_steps_s", r.steps)
+        };
+        v[key.as_str()] = serde_json::json!(r.seconds);
+        v["threads"] = serde_json::json!(r.threads);
+        let cpu = match r.cpu_seconds {
+            Some(s) => {
+                v["optimise_cpu_s"] = serde_json::json!(s);
+                format!(", {s:.2} CPU-seconds")
+            }
+            None => String::new(),
+        };
+        text.push(format!(
+            "optimise: {} steps of batch {} in {:.2} s{cpu} ({input_s}, the paper's network, {} threads)",
+            r.steps, r.batch, r.seconds, r.threads
+        ));
+    }
+    if want("inference") {
+        let ms = l2d_agent::bench::learner_inference_ms(input, 1000)
+            .context("the inference benchmark failed")?;
+        v["actor_inference_ms"] = serde_json::json!(ms);
+        text.push(format!(
+            "inference: actor at batch 1, median {ms:.3} ms of 1000 ({input_s})"
+        ));
+    }
+    if args.json {
         println!("{v}");
     } else {
-        let cpu = per_cpu.map_or(String::new(), |c| format!(", {c:.0} per CPU-second"));
-        println!(
-            "sim: {:.0} policy steps/s on one thread{cpu} (64x64 frames, {} steps, {} episodes, {:.1} s; {} cores)",
-            r.steps_per_s, r.steps, r.episodes, r.seconds, cores
-        );
+        for t in text {
+            println!("{t}");
+        }
+        println!("cores: {cores}");
     }
     Ok(())
 }

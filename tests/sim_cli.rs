@@ -1,4 +1,4 @@
-//! `l2d sim render` and `l2d bench --only sim` as a user runs them: files written, one-line
+//! `l2d sim render` and `l2d bench` as a user runs them: files written, one-line
 //! errors and exit code 2 for bad arguments.
 
 use std::path::PathBuf;
@@ -95,4 +95,39 @@ fn bench_prints_json_with_the_sim_figure() {
     let (code, _, err) = l2d(&["bench", "--only", "gpu"]);
     assert_eq!(code, 2);
     assert!(err.contains("unknown benchmark 'gpu'"), "{err}");
+}
+
+#[test]
+fn bench_prints_json_with_the_learner_figures() {
+    let (code, out, err) = l2d(&[
+        "bench",
+        "--json",
+        "--only",
+        "inference",
+        "--input",
+        "3x31x35",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).expect(&out);
+    assert!(v["actor_inference_ms"].as_f64().unwrap() > 0.0, "{v}");
+    assert_eq!(v["input"], "3x31x35");
+    assert!(v["cores"].as_u64().unwrap() >= 1);
+    // the real learner's optimisation, with the hidden knob for a short run
+    let (code, out, err) = l2d(&[
+        "bench",
+        "--json",
+        "--only",
+        "optimise",
+        "--input",
+        "3x31x35",
+        "--optimise-steps",
+        "2",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).expect(&out);
+    assert!(v["optimise_2_steps_s"].as_f64().unwrap() > 0.0, "{v}");
+    assert!(v["threads"].as_u64().unwrap() >= 1, "{v}");
+    let (code, _, err) = l2d(&["bench", "--only", "inference", "--input", "3x2x64"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("invalid --input '3x2x64'"), "{err}");
 }

@@ -3,9 +3,23 @@
 //! replicating the border, crop back at a random offset — done here as one clamped shift
 //! per image, without building the padded image).
 
+use std::mem::MaybeUninit;
+
 use candle_core::{Device, Result, Tensor};
 use rand::RngExt;
 use rand_pcg::Pcg64Mcg;
+use rayon::prelude::*;
+
+/// `v / 255` for every byte value, computed as `f32::from(v) / 255.0` (the same bits).
+const UNIT: [f32; 256] = {
+    let mut t = [0.0f32; 256];
+    let mut i = 0;
+    while i < 256 {
+        t[i] = i as f32 / 255.0;
+        i += 1;
+    }
+    t
+};
 
 /// Frames (`h·w·c` bytes each, HWC) as a `[n, c, h, w]` tensor scaled to [0, 1], each
 /// shifted by its `(dy, dx)` in `0..=2·pad` (`shifts` empty: no shift).
@@ -16,23 +30,115 @@ pub fn images(
     shifts: &[(usize, usize)],
 ) -> Result<Tensor> {
     let (c, h, w) = chw;
-    let mut out = vec![0f32; frames.len() * c * h * w];
+    let len = c * h * w;
     for (i, f) in frames.iter().enumerate() {
-        debug_assert_eq!(f.len(), c * h * w);
-        let dst = &mut out[i * c * h * w..(i + 1) * c * h * w];
+        if f.len() != len {
+            candle_core::bail!("frame {i} has {} bytes, expected {c}×{h}×{w}", f.len());
+        }
+    }
+    let mut out: Vec<f32> = Vec::with_capacity(frames.len() * len);
+    let n = frames.len();
+    // One image per task, on rayon's pool (frames are independent; the result does not
+    // depend on the split).
+    let one = |(i, dst): (usize, &mut [MaybeUninit<f32>])| {
         let (dy, dx) = shifts.get(i).copied().unwrap_or((pad, pad));
-        for y in 0..h {
-            let sy = (y + dy).saturating_sub(pad).min(h - 1);
-            for x in 0..w {
-                let sx = (x + dx).saturating_sub(pad).min(w - 1);
-                let src = &f[(sy * w + sx) * c..(sy * w + sx + 1) * c];
-                for (ch, &v) in src.iter().enumerate() {
-                    dst[(ch * h + y) * w + x] = f32::from(v) / 255.0;
+        image(frames[i], (c, h, w), pad, (dy, dx), dst);
+    };
+    let dst = &mut out.spare_capacity_mut()[..n * len];
+    if n == 1 {
+        one((0, dst));
+    } else {
+        dst.par_chunks_mut(len).enumerate().for_each(one);
+    }
+    // SAFETY: every image's `len` values were written above.
+    unsafe { out.set_len(n * len) };
+    Tensor::from_vec(out, (frames.len(), c, h, w), &Device::Cpu)
+}
+
+/// One RGB row (`3·w` bytes) into three plane rows of `w` values, vectorised where the CPU
+/// allows (the same bits either way: the division is exact IEEE arithmetic).
+fn rgb_row(
+    row: &[u8],
+    r: &mut [MaybeUninit<f32>],
+    g: &mut [MaybeUninit<f32>],
+    b: &mut [MaybeUninit<f32>],
+) {
+    #[inline(always)]
+    fn body(
+        row: &[u8],
+        r: &mut [MaybeUninit<f32>],
+        g: &mut [MaybeUninit<f32>],
+        b: &mut [MaybeUninit<f32>],
+    ) {
+        for (((px, r), g), b) in row.as_chunks::<3>().0.iter().zip(r).zip(g).zip(b) {
+            r.write(f32::from(px[0]) / 255.0);
+            g.write(f32::from(px[1]) / 255.0);
+            b.write(f32::from(px[2]) / 255.0);
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+        fn wide(
+            row: &[u8],
+            r: &mut [MaybeUninit<f32>],
+            g: &mut [MaybeUninit<f32>],
+            b: &mut [MaybeUninit<f32>],
+        ) {
+            body(row, r, g, b)
+        }
+        static WIDE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        if *WIDE.get_or_init(|| {
+            is_x86_feature_detected!("avx512f")
+                && is_x86_feature_detected!("avx512bw")
+                && is_x86_feature_detected!("avx512vbmi")
+        }) {
+            // SAFETY: the CPU has the features `wide` is compiled for.
+            return unsafe { wide(row, r, g, b) };
+        }
+    }
+    body(row, r, g, b)
+}
+
+/// One HWC frame into its CHW `dst`, shifted by `(dy, dx)` (`(pad, pad)`: no shift).
+fn image(
+    f: &[u8],
+    (c, h, w): (usize, usize, usize),
+    pad: usize,
+    (dy, dx): (usize, usize),
+    dst: &mut [MaybeUninit<f32>],
+) {
+    let plane = h * w;
+    let cols: Vec<usize> = (0..w)
+        .map(|x| (x + dx).saturating_sub(pad).min(w - 1) * c)
+        .collect();
+    for y in 0..h {
+        let sy = (y + dy).saturating_sub(pad).min(h - 1);
+        let row = &f[sy * w * c..(sy + 1) * w * c];
+        if c == 3 {
+            // the camera's RGB: one pass over the row, three plane rows written together
+            let (r, rest) = dst[y * w..].split_at_mut(plane);
+            let (g, b) = rest.split_at_mut(plane);
+            let (r, g, b) = (&mut r[..w], &mut g[..w], &mut b[..w]);
+            if dx == pad {
+                rgb_row(row, r, g, b);
+            } else {
+                for (((&col, r), g), b) in cols.iter().zip(r).zip(g).zip(b) {
+                    let px = &row[col..col + 3];
+                    r.write(UNIT[usize::from(px[0])]);
+                    g.write(UNIT[usize::from(px[1])]);
+                    b.write(UNIT[usize::from(px[2])]);
+                }
+            }
+        } else {
+            for ch in 0..c {
+                let d = &mut dst[ch * plane + y * w..ch * plane + (y + 1) * w];
+                for (d, &col) in d.iter_mut().zip(&cols) {
+                    d.write(UNIT[usize::from(row[col + ch])]);
                 }
             }
         }
     }
-    Tensor::from_vec(out, (frames.len(), c, h, w), &Device::Cpu)
 }
 
 /// `n` random shifts in `0..=2·pad` (none if `pad` is 0).
@@ -48,6 +154,65 @@ pub fn random_shifts(n: usize, pad: usize, rng: &mut Pcg64Mcg) -> Vec<(usize, us
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The definition, one value at a time.
+    fn reference(
+        f: &[u8],
+        (c, h, w): (usize, usize, usize),
+        pad: usize,
+        (dy, dx): (usize, usize),
+    ) -> Vec<f32> {
+        let mut out = vec![0f32; c * h * w];
+        for y in 0..h {
+            let sy = (y + dy).saturating_sub(pad).min(h - 1);
+            for x in 0..w {
+                let sx = (x + dx).saturating_sub(pad).min(w - 1);
+                for ch in 0..c {
+                    out[(ch * h + y) * w + x] = f32::from(f[(sy * w + sx) * c + ch]) / 255.0;
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn batches_match_the_definition_bit_for_bit() {
+        let mut rng = rand_pcg::Pcg64Mcg::new(7);
+        for (c, h, w, pad) in [(3, 9, 37, 0), (3, 9, 37, 2), (1, 5, 6, 1), (2, 4, 19, 3)] {
+            let frames: Vec<Vec<u8>> = (0..5)
+                .map(|_| (0..c * h * w).map(|_| rng.random::<u8>()).collect())
+                .collect();
+            let refs: Vec<&[u8]> = frames.iter().map(|f| &f[..]).collect();
+            let shifts = random_shifts(5, pad, &mut rng);
+            let got = images(&refs, (c, h, w), pad, &shifts).unwrap();
+            assert_eq!(got.dims(), &[5, c, h, w]);
+            let got = got.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let want: Vec<f32> = frames
+                .iter()
+                .enumerate()
+                .flat_map(|(i, f)| {
+                    reference(
+                        f,
+                        (c, h, w),
+                        pad,
+                        shifts.get(i).copied().unwrap_or((pad, pad)),
+                    )
+                })
+                .collect();
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got), bits(&want), "{c}x{h}x{w} pad {pad}");
+        }
+    }
+
+    #[test]
+    fn the_table_is_the_division() {
+        for v in 0..=255u8 {
+            assert_eq!(
+                UNIT[usize::from(v)].to_bits(),
+                (f32::from(v) / 255.0).to_bits()
+            );
+        }
+    }
 
     #[test]
     fn hwc_bytes_become_nchw_in_unit_range() {

@@ -1,4 +1,13 @@
-//! The training-step benchmark: a minimal copy of the paper's networks and one DDPG
+//! Speed benchmarks, one source of truth for `l2d bench` and the examples.
+//!
+//! - The real learner ([`learner_optimise`], [`learner_inference_ms`]): [`crate::Learner`]
+//!   with the paper's defaults and network, its replay filled with random transitions, then
+//!   a warm-up and the timed optimisation steps (prioritised sampling, batch assembly, both
+//!   updates, the soft update: everything `Learner::optimise` does), and the batch-1
+//!   [`crate::Learner::policy`] latency. This is what a user's training runs.
+//! - The PyTorch mirror ([`run`], [`optimise_250`], [`actor_inference_ms`]), below.
+//!
+//! The PyTorch mirror: a minimal copy of the paper's networks and one DDPG
 //! optimisation step exactly as `shared/bench/torch_ddpg.py` (the PyTorch reference) runs it,
 //! timed over 250 steps after 5 warm-up steps, and the batch-1 actor inference latency.
 //!
@@ -300,6 +309,195 @@ impl Agent {
     }
 }
 
+/// How to run the real learner's benchmark ([`learner_optimise`]).
+#[derive(Clone, Debug)]
+pub struct LearnerBenchConfig {
+    /// Timed optimisation steps (one `Learner::optimise` call).
+    pub steps: u32,
+    /// Untimed optimisation steps before.
+    pub warmup: u32,
+    /// Batch size.
+    pub batch: usize,
+    /// Random transitions put into the replay buffer first (episodes of 500 steps).
+    pub fill: usize,
+    /// Seed of the learner and of the random transitions.
+    pub seed: u64,
+}
+
+impl Default for LearnerBenchConfig {
+    fn default() -> Self {
+        LearnerBenchConfig {
+            steps: 250,
+            warmup: 5,
+            batch: 64,
+            fill: 2000,
+            seed: 0,
+        }
+    }
+}
+
+/// What [`learner_optimise`] measured.
+#[derive(Clone, Debug, Serialize)]
+pub struct LearnerBenchReport {
+    /// `CxHxW`.
+    pub input: String,
+    /// Timed optimisation steps.
+    pub steps: u32,
+    /// Batch size.
+    pub batch: usize,
+    /// rayon's thread count.
+    pub threads: usize,
+    /// Wall-clock seconds of the timed steps.
+    pub seconds: f64,
+    /// CPU seconds of the whole process (all threads) during the timed steps (Linux
+    /// `/proc/self/stat`, 10 ms resolution), where available: on a loaded machine it shows
+    /// how much of the wall time the benchmark actually ran.
+    pub cpu_seconds: Option<f64>,
+    /// The mean critic loss of the timed steps (a sanity check: finite).
+    pub critic_loss: f32,
+}
+
+/// CPU seconds used by this process so far, all threads (Linux only).
+pub fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // After the command name in parentheses: utime is field 14, stime 15 (1-based).
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let utime: f64 = f.get(11)?.parse().ok()?;
+    let stime: f64 = f.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
+}
+
+/// Pseudo-random bytes (xorshift), cheap enough not to matter next to the learner.
+fn noise_bytes(out: &mut [u8], state: &mut u64) {
+    for b in out {
+        *state ^= *state << 13;
+        *state ^= *state >> 7;
+        *state ^= *state << 17;
+        *b = (*state >> 24) as u8;
+    }
+}
+
+/// A learner with the paper's defaults for `c × h × w` images (2 scalars, 2 actions), its
+/// replay holding `fill` random transitions.
+fn filled_learner(
+    (c, h, w): (usize, usize, usize),
+    cfg: &LearnerBenchConfig,
+) -> anyhow::Result<crate::Learner> {
+    use crate::{Learner, LearnerConfig, Obs, ObsSpec};
+    let lc = LearnerConfig {
+        exploration_episodes: 0,
+        optimise_steps: cfg.steps.max(cfg.warmup),
+        batch_size: cfg.batch,
+        ..LearnerConfig::default()
+    };
+    let spec = ObsSpec {
+        image: Some((c, h, w)),
+        scalars: 2,
+        action_dim: 2,
+    };
+    let mut l = Learner::new(&lc, spec, cfg.seed)?;
+    let mut rng = Pcg64Mcg::seed_from_u64(cfg.seed ^ 0xbe7c);
+    let mut state = cfg.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut f0 = vec![0u8; c * h * w];
+    let mut f1 = f0.clone();
+    noise_bytes(&mut f0, &mut state);
+    for t in 0..cfg.fill {
+        noise_bytes(&mut f1, &mut state);
+        let s0 = [
+            rng.random_range(-1.0f32..1.0),
+            rng.random_range(-1.0f32..1.0),
+        ];
+        let s1 = [
+            rng.random_range(-1.0f32..1.0),
+            rng.random_range(-1.0f32..1.0),
+        ];
+        let a = [
+            rng.random_range(-1.0f32..1.0),
+            rng.random_range(-1.0f32..1.0),
+        ];
+        let end = (t + 1) % 500 == 0;
+        l.remember(
+            &Obs {
+                image: Some(&f0),
+                scalars: &s0,
+            },
+            &a,
+            rng.random_range(0.0f32..1.0),
+            &Obs {
+                image: Some(&f1),
+                scalars: &s1,
+            },
+            end && rng.random_bool(0.5),
+        )?;
+        if end {
+            noise_bytes(&mut f1, &mut state);
+        }
+        std::mem::swap(&mut f0, &mut f1);
+    }
+    Ok(l)
+}
+
+/// The real learner's optimisation speed: [`crate::Learner::optimise`] with the paper's
+/// network and defaults on `c × h × w` images, `cfg.steps` steps of batch `cfg.batch` timed
+/// after `cfg.warmup` untimed ones, the replay holding `cfg.fill` random transitions. Runs on
+/// rayon's global pool (set its size, and `RAYON_NUM_THREADS`, once at start-up).
+pub fn learner_optimise(
+    input: (usize, usize, usize),
+    cfg: &LearnerBenchConfig,
+) -> anyhow::Result<LearnerBenchReport> {
+    let mut l = filled_learner(input, cfg)?;
+    if cfg.warmup > 0 {
+        l.optimise(&mut |s| s.step < cfg.warmup)?;
+    }
+    let steps = cfg.steps;
+    let cpu0 = process_cpu_seconds();
+    let t0 = Instant::now();
+    let rep = l.optimise(&mut |s| s.step < steps)?;
+    let seconds = t0.elapsed().as_secs_f64();
+    let cpu_seconds = match (cpu0, process_cpu_seconds()) {
+        (Some(a), Some(b)) => Some(b - a),
+        _ => None,
+    };
+    let (c, h, w) = input;
+    Ok(LearnerBenchReport {
+        input: format!("{c}x{h}x{w}"),
+        steps: rep.steps,
+        batch: cfg.batch,
+        threads: rayon::current_num_threads(),
+        seconds,
+        cpu_seconds,
+        critic_loss: rep.critic_loss,
+    })
+}
+
+/// Median milliseconds of one [`crate::Learner::policy`] call (batch 1: the frame's
+/// conversion, encoder and actor) over `n` calls after 50 untimed ones, `c × h × w` frames.
+pub fn learner_inference_ms(input: (usize, usize, usize), n: usize) -> anyhow::Result<f64> {
+    let cfg = LearnerBenchConfig {
+        fill: 0,
+        ..LearnerBenchConfig::default()
+    };
+    let l = filled_learner(input, &cfg)?;
+    let (c, h, w) = input;
+    let mut f = vec![0u8; c * h * w];
+    noise_bytes(&mut f, &mut 12345);
+    let s = [0.5f32, -0.25];
+    let obs = crate::Obs {
+        image: Some(&f),
+        scalars: &s,
+    };
+    let mut ts = Vec::with_capacity(n);
+    for i in 0..n + 50 {
+        let t = Instant::now();
+        std::hint::black_box(l.policy(&obs)?);
+        if i >= 50 {
+            ts.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    Ok(median(ts))
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
@@ -400,6 +598,21 @@ pub fn actor_inference_ms(input: (usize, usize, usize), n: usize) -> Result<f64>
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_learner_benchmark_runs_its_steps() {
+        let cfg = LearnerBenchConfig {
+            steps: 3,
+            warmup: 1,
+            batch: 4,
+            fill: 20,
+            seed: 1,
+        };
+        let r = learner_optimise((3, 31, 35), &cfg).unwrap();
+        assert_eq!((r.steps, r.batch, r.input.as_str()), (3, 4, "3x31x35"));
+        assert!(r.seconds > 0.0 && r.critic_loss.is_finite());
+        assert!(learner_inference_ms((3, 31, 35), 3).unwrap() > 0.0);
+    }
 
     #[test]
     fn a_few_steps_run_and_lower_the_critic_loss() {
