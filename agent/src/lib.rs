@@ -8,6 +8,7 @@
 
 pub mod batch;
 pub mod bench;
+pub mod checkpoint;
 pub mod conv;
 pub mod kernels;
 pub mod learner;
@@ -15,6 +16,7 @@ pub mod messages;
 pub mod nets;
 pub mod noise;
 pub mod optim;
+pub mod pause;
 pub mod policy;
 pub mod replay;
 pub mod runfolder;

@@ -147,8 +147,9 @@ pub enum Policy {
     Learned(Box<LearnedPolicy>),
 }
 
-/// An exact copy of a policy's state.
-#[derive(Clone, Debug)]
+/// An exact copy of a policy's state; serialisable, for checkpoints (its parts must stay
+/// serde types).
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum PolicySnapshot {
     /// The zero policy has no state.
     Zero,

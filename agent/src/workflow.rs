@@ -9,10 +9,27 @@
 //!   so `train, undo, train` ends in the same state as `train`.
 //! - A task that does not finish (quit during an episode, a vehicle error) is rolled back to
 //!   its snapshot: the run's state only ever holds finished tasks.
-//! - After every finished task the summary and the checkpoint are rewritten and one line is
-//!   appended to `events.jsonl`.
+//! - After every finished task (train, test, undo, done) one line is appended to
+//!   `events.jsonl`, then a checkpoint is written ([`crate::checkpoint`]) holding the whole
+//!   state: the policy (learner, replay, noise, generators), the counters, the episode
+//!   records, the undo stack (all of it, up to `agent.undo_depth`) and the remaining task
+//!   script; then `summary.json` and the weights. A run killed at any instant resumes
+//!   from its last finished task and ends bit-identical to the run that was not killed.
+//! - Quit (the console's quit, SIGINT/SIGTERM headless) during an episode stops the car and
+//!   drops the episode's task (rolled back; a headless script runs it again on resume);
+//!   during the optimisation after a training episode it lets the optimisation finish, so
+//!   the task completes and is saved. Nothing needs saving at a quit: the state on disk is
+//!   the state after the last finished task.
+//! - A checkpoint that cannot be written (full disk, unwritable folder) ends the run with
+//!   an error: the car is stopped and the previous checkpoint stays as it was.
 //! - The car is stopped whenever an episode ends early, on any error, and before exit.
+//!
+//! # Task scripts
+//! Headless runs give the agent their task script ([`AgentSetup::script`]): at each idle
+//! point it takes the next task itself (then `done`), so that the checkpoint after each
+//! task records exactly what remains. Commands other than quit and take-over are refused.
 
+use std::collections::VecDeque;
 use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -22,6 +39,7 @@ use l2d_vehicle::{DisengageReason, EpisodeEnd, EpisodeKind, Observation, Vehicle
 use serde::{Deserialize, Serialize};
 
 use crate::LearnerConfig;
+use crate::checkpoint::{self, Checkpointer};
 use crate::messages::{
     Command, EpisodeTask, Event, OptimiseProgress, RunInfo, Status, Task, Telemetry,
 };
@@ -104,6 +122,92 @@ pub struct AgentSetup {
     pub policy_step_s: f32,
     /// Simulated seconds per wall-clock second; 0 runs as fast as possible.
     pub realtime: f32,
+    /// A new run, or one to continue.
+    pub start: Start,
+    /// Headless: the tasks to run, in order, then `done`. `None`: take tasks from the
+    /// commands (the console).
+    pub script: Option<Vec<Task>>,
+}
+
+/// How the agent thread starts.
+pub enum Start {
+    /// A new run: its first checkpoint is written, then `config.json`.
+    New,
+    /// Continue a run read back by [`Resumed::load`].
+    Resume(Box<Resumed>),
+}
+
+/// A run read back from its last checkpoint, ready to continue.
+pub struct Resumed {
+    saved: SavedRun,
+    checkpointer: Checkpointer,
+    generation: u64,
+    tasks_finished: u64,
+    dropped_event_bytes: u64,
+}
+
+impl Resumed {
+    /// Read the last checkpoint of `run`, checking every file (see [`crate::checkpoint`]).
+    /// Cuts `events.jsonl` back to the lines the checkpoint covers.
+    pub fn load(run: &mut RunFolder) -> Result<Resumed> {
+        let l = checkpoint::load::<SavedRun>(run)?;
+        Ok(Resumed {
+            saved: l.state,
+            checkpointer: l.checkpointer,
+            generation: l.generation,
+            tasks_finished: run.events_mark().lines,
+            dropped_event_bytes: l.dropped_event_bytes,
+        })
+    }
+
+    /// The headless task script's remaining tasks (`None` if the console wrote the
+    /// checkpoint).
+    pub fn script(&self) -> Option<&[Task]> {
+        self.saved.script.as_deref()
+    }
+
+    /// The checkpoint's generation.
+    pub fn generation(&self) -> u64 {
+        self.generation
+    }
+
+    /// Tasks finished (lines of `events.jsonl`).
+    pub fn tasks_finished(&self) -> u64 {
+        self.tasks_finished
+    }
+
+    /// Bytes of `events.jsonl` written after the checkpoint, cut off.
+    pub fn dropped_event_bytes(&self) -> u64 {
+        self.dropped_event_bytes
+    }
+
+    /// The episode records so far.
+    pub fn episodes(&self) -> &[EpisodeRecord] {
+        &self.saved.records
+    }
+}
+
+/// What a checkpoint holds (see [`crate::checkpoint`] for the files).
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SavedRun {
+    run_id: String,
+    counters: Counters,
+    records: Vec<EpisodeRecord>,
+    policy: PolicySnapshot,
+    undo: Vec<Snapshot>,
+    script: Option<Vec<Task>>,
+}
+
+/// [`SavedRun`], borrowed from the agent, for writing.
+#[derive(Serialize)]
+struct SavedRunRef<'a> {
+    run_id: &'a str,
+    counters: Counters,
+    records: &'a [EpisodeRecord],
+    policy: &'a PolicySnapshot,
+    undo: &'a [Snapshot],
+    script: Option<&'a VecDeque<Task>>,
 }
 
 /// The driver's side of a running agent thread.
@@ -140,6 +244,8 @@ struct Counters {
 }
 
 /// What an undo goes back to.
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 struct Snapshot {
     task: EpisodeTask,
     index: u64,
@@ -168,6 +274,9 @@ struct Agent {
     config_json: serde_json::Value,
     vehicle: Box<dyn Vehicle>,
     run: RunFolder,
+    run_id: String,
+    checkpointer: Checkpointer,
+    script: Option<VecDeque<Task>>,
     scale: ActionScale,
     policy_step: Duration,
     realtime: f32,
@@ -191,13 +300,16 @@ impl Agent {
                 &s.learner, s.image.0, s.image.1, s.seed,
             )?)),
         };
-        Ok(Agent {
+        let mut agent = Agent {
             learner_config: s.learner,
             kind: s.config.policy,
             config: s.config,
             config_json: s.config_json,
             vehicle: s.vehicle,
+            run_id: s.run.run_id(),
+            checkpointer: Checkpointer::new(&s.run),
             run: s.run,
+            script: s.script.map(VecDeque::from),
             scale: s.scale,
             policy_step: Duration::from_secs_f32(s.policy_step_s),
             realtime: s.realtime,
@@ -208,7 +320,52 @@ impl Agent {
             commands,
             events,
             quit: false,
-        })
+        };
+        match s.start {
+            Start::New => {
+                agent
+                    .save()
+                    .context("cannot write the run's first checkpoint")?;
+                agent.run.commit_config()?;
+            }
+            Start::Resume(r) => agent.resume(*r)?,
+        }
+        Ok(agent)
+    }
+
+    /// Take over the state of a loaded checkpoint.
+    fn resume(&mut self, r: Resumed) -> Result<()> {
+        let Resumed {
+            saved,
+            checkpointer,
+            generation,
+            ..
+        } = r;
+        self.policy.restore(&saved.policy).with_context(|| {
+            format!(
+                "checkpoint generation {generation} does not fit this run's {} policy",
+                self.kind.name()
+            )
+        })?;
+        self.counters = saved.counters;
+        self.records = saved.records;
+        self.undo = saved.undo;
+        let excess = self.undo.len().saturating_sub(self.config.undo_depth);
+        self.undo.drain(..excess);
+        self.run_id = saved.run_id;
+        self.checkpointer = checkpointer;
+        let summary = self.summary_bytes()?;
+        let model = self.model_bytes()?;
+        self.checkpointer
+            .refresh_derived(&self.run, &summary, model.as_deref())?;
+        tracing::info!(
+            "resumed {} at checkpoint generation {generation}: {} train episodes, {} test drives, undo depth {}",
+            self.run.dir().display(),
+            self.counters.train_episodes,
+            self.counters.test_drives,
+            self.undo.len()
+        );
+        Ok(())
     }
 
     fn emit(&self, e: Event) {
@@ -233,7 +390,7 @@ impl Agent {
 
     fn info(&self) -> RunInfo {
         RunInfo {
-            run_id: self.run.run_id(),
+            run_id: self.run_id.clone(),
             run_dir: self.run.dir().display().to_string(),
             vehicle: self.vehicle.status(),
             state: self.config.state.name().into(),
@@ -246,23 +403,65 @@ impl Agent {
 
     fn summary(&self) -> Summary {
         Summary {
-            run_id: self.run.run_id(),
+            run_id: self.run_id.clone(),
             config: self.config_json.clone(),
             episodes: self.records.clone(),
             table: Table::from_episodes(&self.records),
         }
     }
 
+    /// `summary.json`'s bytes.
+    fn summary_bytes(&self) -> Result<Vec<u8>> {
+        Ok((serde_json::to_string_pretty(&self.summary())? + "\n").into_bytes())
+    }
+
+    /// `model.safetensors`'s bytes (the learned policy only).
+    fn model_bytes(&self) -> Result<Option<Vec<u8>>> {
+        let Some(learner) = self.policy.learner() else {
+            return Ok(None);
+        };
+        let dir = self.run.checkpoint_dir();
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        let tmp = dir.join(".model.safetensors.tmp");
+        let bytes = learner
+            .save_weights(&tmp)
+            .and_then(|()| std::fs::read(&tmp).with_context(|| format!("{}", tmp.display())));
+        std::fs::remove_file(&tmp).ok();
+        Ok(Some(bytes?))
+    }
+
+    /// Write a checkpoint of the state as it is now.
+    fn save(&mut self) -> Result<u64> {
+        let policy = self.policy.snapshot()?;
+        let state = SavedRunRef {
+            run_id: &self.run_id,
+            counters: self.counters,
+            records: &self.records,
+            policy: &policy,
+            undo: &self.undo,
+            script: self.script.as_ref(),
+        };
+        let summary = self.summary_bytes()?;
+        let model = self.model_bytes()?;
+        self.checkpointer
+            .save(&self.run, &state, &summary, model.as_deref())
+    }
+
     fn run(mut self) -> Result<Summary> {
         self.emit(Event::Started(self.info()));
+        // A resumed run: the console shows the episodes so far.
+        for r in &self.records {
+            self.emit(Event::EpisodeEnded(r.clone()));
+        }
         let result = self.serve();
-        // Whatever happened, bring the car to rest and leave a summary behind.
+        // Whatever happened, bring the car to rest. The summary on disk is the one of the
+        // last checkpoint: the state after the last finished task.
         if let Err(e) = self.vehicle.stop() {
             tracing::error!("stopping the vehicle failed: {e:#}");
         }
         let summary = self.summary();
-        let saved = self.run.write_summary(&summary);
-        match result.and(saved) {
+        match result {
             Ok(()) => {
                 tracing::info!("run finished: {}", self.run.dir().display());
                 self.emit(Event::Finished(Box::new(summary.clone())));
@@ -277,16 +476,43 @@ impl Agent {
         }
     }
 
+    /// The next command: from the driver, or in a headless run the next task of the script
+    /// (unless a quit has come).
+    fn next_command(&mut self) -> Command {
+        if self.script.is_none() {
+            return self.commands.recv().unwrap_or(Command::Quit);
+        }
+        loop {
+            match self.commands.try_recv() {
+                Ok(Command::Run(t)) => {
+                    self.refuse(format!("{} refused: this run follows its task script", t.name()))
+                }
+                Ok(cmd) => return cmd,
+                Err(TryRecvError::Disconnected) => return Command::Quit,
+                Err(TryRecvError::Empty) => {
+                    let next = self.script.as_mut().and_then(VecDeque::pop_front);
+                    return Command::Run(next.unwrap_or(Task::Done));
+                }
+            }
+        }
+    }
+
     /// Take commands until done.
     fn serve(&mut self) -> Result<()> {
-        self.run.write_summary(&self.summary())?;
         loop {
             self.emit(Event::Idle(self.status()));
-            let cmd = self.commands.recv().unwrap_or(Command::Quit);
+            let cmd = self.next_command();
             match cmd {
                 Command::Run(task @ (Task::Train | Task::Test)) => self.task(task)?,
                 Command::Run(Task::Undo) => self.undo()?,
-                Command::Run(Task::Done) | Command::Quit => {
+                Command::Run(Task::Done) => {
+                    self.emit(Event::TaskStarted {
+                        task: Task::Done,
+                        index: 0,
+                    });
+                    return self.after_task(Task::Done);
+                }
+                Command::Quit => {
                     self.emit(Event::TaskStarted {
                         task: Task::Done,
                         index: 0,
@@ -355,6 +581,9 @@ impl Agent {
                     snap.index
                 );
                 self.rollback(&snap)?;
+                if let Some(script) = &mut self.script {
+                    script.push_front(task);
+                }
                 self.quit = true;
                 Ok(())
             }
@@ -385,24 +614,43 @@ impl Agent {
         Ok(())
     }
 
-    /// Record a finished task in the run folder.
+    /// Record a finished task in the run folder: its line in `events.jsonl`, then the
+    /// checkpoint (which covers that line).
     fn after_task(&mut self, task: Task) -> Result<()> {
         let table = Table::from_episodes(&self.records);
-        self.run.append_event(&serde_json::json!({
-            "task": task.name(),
-            "train_episodes": self.counters.train_episodes,
-            "test_drives": self.counters.test_drives,
-            "table": table,
-        }))?;
-        if let Some(learner) = self.policy.learner() {
-            let dir = self.run.checkpoint_dir();
-            std::fs::create_dir_all(&dir)
-                .with_context(|| format!("cannot create {}", dir.display()))?;
-            let tmp = dir.join(".model.safetensors.tmp");
-            learner.save_weights(&tmp)?;
-            crate::runfolder::sync_and_rename(&tmp, &dir.join("model.safetensors"))?;
+        let n = self.run.events_mark().lines + 1;
+        let saved = self
+            .run
+            .append_event(&serde_json::json!({
+                "n": n,
+                "task": task.name(),
+                "train_episodes": self.counters.train_episodes,
+                "test_drives": self.counters.test_drives,
+                "table": table,
+            }))
+            .and_then(|()| {
+                crate::pause::point("event");
+                self.save()
+            });
+        match saved {
+            Ok(generation) => {
+                tracing::info!("{} saved: checkpoint generation {generation}", task.name());
+                Ok(())
+            }
+            Err(e) => {
+                self.vehicle.stop().ok();
+                Err(e.context(format!(
+                    "cannot save the run after {} (the car is stopped; the last complete \
+                     checkpoint{} is intact: `l2d run --resume {}` continues from it)",
+                    task.name(),
+                    self.checkpointer
+                        .generation()
+                        .map(|g| format!(", generation {g},"))
+                        .unwrap_or_default(),
+                    self.run.dir().display()
+                )))
+            }
         }
-        self.run.write_summary(&self.summary())
     }
 
     fn undo(&mut self) -> Result<()> {
@@ -472,6 +720,7 @@ impl Agent {
             events.send(Event::Refused(why)).ok();
         };
         let report = self.policy.optimise(&mut |s| {
+            crate::pause::point("optimise");
             loop {
                 match commands.try_recv() {
                     Ok(Command::Quit | Command::Run(Task::Done))
@@ -577,6 +826,7 @@ impl Agent {
             }
             let action = self.policy.act(&obs, explore, &self.scale)?;
             let step = self.vehicle.step(action)?;
+            crate::pause::point("step");
             steps += 1;
             distance += step.reward_m;
             if task == EpisodeTask::Train {
