@@ -80,8 +80,12 @@ pub struct RunArgs {
     #[arg(long)]
     pub seed: Option<u64>,
     /// The run folder (default: recordings/<time>-s<seed>).
-    #[arg(long, value_name = "DIR")]
+    #[arg(long, value_name = "DIR", conflicts_with = "resume")]
     pub run_dir: Option<PathBuf>,
+    /// Continue the run in DIR from its last finished task, with its config.json (no other
+    /// config option may be given). `run` runs the tasks it had left, then `--tasks`.
+    #[arg(long, value_name = "DIR")]
+    pub resume: Option<PathBuf>,
     /// State representation [agent.state].
     #[arg(long, value_enum)]
     pub state: Option<StateArg>,
@@ -155,17 +159,44 @@ pub fn load_config(config: &ConfigArgs, run: Option<&RunArgs>) -> Result<Config>
     Ok(Config::load(config.config.as_deref(), &sets)?)
 }
 
+/// Where a run starts: `--resume DIR`, or a new run with the loaded config. A resumed run
+/// keeps its config: other config options are refused.
+fn origin(config: &ConfigArgs, run: &RunArgs) -> Result<crate::headless::Origin> {
+    if let Some(dir) = &run.resume {
+        if config.config.is_some() || !config.set.is_empty() || !run.sets().is_empty() {
+            return Err(crate::usage(format!(
+                "--resume {} keeps the run's config ({}/config.json): drop --config, --set and \
+                 the options that stand for settings",
+                dir.display(),
+                dir.display()
+            )));
+        }
+        return Ok(crate::headless::Origin::Resume(dir.clone()));
+    }
+    Ok(crate::headless::Origin::New(Box::new(load_config(
+        config,
+        Some(run),
+    )?)))
+}
+
 /// Run the command line.
 pub fn dispatch(cli: Cli) -> Result<ExitCode> {
     match cli.command {
-        None => crate::headless::console(load_config(&cli.config, Some(&cli.run))?, &cli.run),
-        Some(Cmd::Console(run)) => {
-            crate::headless::console(load_config(&cli.config, Some(&run))?, &run)
-        }
+        None => crate::headless::console(origin(&cli.config, &cli.run)?, &cli.run),
+        Some(Cmd::Console(run)) => crate::headless::console(origin(&cli.config, &run)?, &run),
         Some(Cmd::Run { tasks, run }) => {
-            let cfg = load_config(&cli.config, Some(&run))?;
-            let tasks = crate::script::parse(tasks.as_deref().unwrap_or("train*10,test"))?;
-            crate::headless::run(cfg, tasks, &run)
+            let origin = origin(&cli.config, &run)?;
+            // A resumed run continues its own script; `--tasks` adds to it.
+            let default = if run.resume.is_some() {
+                ""
+            } else {
+                "train*10,test"
+            };
+            let tasks = match tasks.as_deref().unwrap_or(default) {
+                "" => Vec::new(),
+                t => crate::script::parse(t)?,
+            };
+            crate::headless::run(origin, tasks, &run)
         }
         Some(Cmd::Sim(a)) => {
             let cfg = load_config(&cli.config, None)?;

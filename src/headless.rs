@@ -4,13 +4,15 @@
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicI32, Ordering};
 
 use anyhow::{Context, Result};
 use l2d_agent::messages::{Command, EpisodeTask, Event, Task};
 use l2d_agent::policy::ActionScale;
 use l2d_agent::runfolder::RunFolder;
 use l2d_agent::summary::{EpisodeRecord, Summary};
-use l2d_agent::workflow::{self, AgentHandle, AgentSetup};
+use l2d_agent::workflow::{self, AgentHandle, AgentSetup, Resumed, Start};
 
 use crate::cli::RunArgs;
 use crate::config::Config;
@@ -28,21 +30,71 @@ fn run_dir(cfg: &Config, args: &RunArgs) -> PathBuf {
     PathBuf::from(&cfg.run.recordings).join(format!("{}-s{}", stamp.replace('T', "-"), cfg.seed))
 }
 
-/// Create the run folder, start logging, build the vehicle and start the agent thread.
+/// What a run starts from: a new run with this config, or the run folder to resume.
+pub enum Origin {
+    /// A new run.
+    New(Box<Config>),
+    /// `--resume DIR`: its `config.json` is the config.
+    Resume(PathBuf),
+}
+
+/// Create (or open, to resume) the run folder, start logging, build the vehicle and start
+/// the agent thread with `tasks` (headless) or none (the console). A resumed headless run
+/// runs the tasks its checkpoint has left, then `tasks`.
 fn start(
-    cfg: &Config,
+    origin: Origin,
     args: &RunArgs,
+    tasks: Option<Vec<Task>>,
     log_layer: Option<crate::logging::BoxedLayer>,
     realtime_default: f32,
-) -> Result<AgentHandle> {
-    let dir = run_dir(cfg, args);
-    // Through text, so f32 settings read as written (0.4, not 0.4000000059604645).
-    let config_json: serde_json::Value = serde_json::from_str(&serde_json::to_string(cfg)?)?;
-    let run = RunFolder::create(&dir, &config_json)?;
+) -> Result<(AgentHandle, Config)> {
+    let (cfg, config_json, run, start, script) = match origin {
+        Origin::New(cfg) => {
+            let dir = run_dir(&cfg, args);
+            // Through text, so f32 settings read as written (0.4, not 0.4000000059604645).
+            let config_json: serde_json::Value =
+                serde_json::from_str(&serde_json::to_string(&cfg)?)?;
+            let run = RunFolder::create(&dir, &config_json)?;
+            (*cfg, config_json, run, Start::New, tasks)
+        }
+        Origin::Resume(dir) => {
+            let mut run = RunFolder::open(&dir)?;
+            let resumed = Resumed::load(&mut run)?;
+            let config_json = run.config_json()?;
+            let cfg = Config::load(Some(&dir.join(l2d_agent::runfolder::CONFIG_FILE)), &[])?;
+            let script = tasks.map(|t| {
+                let mut s = resumed.script().map(<[Task]>::to_vec).unwrap_or_default();
+                s.extend(t);
+                s
+            });
+            (
+                cfg,
+                config_json,
+                run,
+                Start::Resume(Box::new(resumed)),
+                script,
+            )
+        }
+    };
     crate::logging::init(&run.log_path(), log_layer, realtime_default == 0.0)?;
-    tracing::info!("run folder {}", dir.display());
-    let vehicle = crate::vehicles::build(cfg)?;
-    workflow::spawn(AgentSetup {
+    if let Start::Resume(r) = &start {
+        tracing::info!(
+            "resuming {} after {} finished tasks (checkpoint generation {})",
+            run.dir().display(),
+            r.tasks_finished(),
+            r.generation()
+        );
+        if r.dropped_event_bytes() > 0 {
+            tracing::warn!(
+                "{} bytes of events.jsonl after the checkpoint were cut (a task that had not finished saving runs again)",
+                r.dropped_event_bytes()
+            );
+        }
+    } else {
+        tracing::info!("run folder {}", run.dir().display());
+    }
+    let vehicle = crate::vehicles::build(&cfg)?;
+    let handle = workflow::spawn(AgentSetup {
         config: cfg.agent.clone(),
         learner: cfg.learner.clone(),
         image: (cfg.camera.width, cfg.camera.height),
@@ -55,14 +107,17 @@ fn start(
         },
         policy_step_s: cfg.control.policy_step_s,
         realtime: cfg.run.realtime.unwrap_or(realtime_default),
-    })
+        start,
+        script,
+    })?;
+    Ok((handle, cfg))
 }
 
 /// Open the console on a run; it returns when the driver is done.
-pub fn console(cfg: Config, args: &RunArgs) -> Result<ExitCode> {
+pub fn console(origin: Origin, args: &RunArgs) -> Result<ExitCode> {
     use tracing_subscriber::Layer;
     let (layer, log) = l2d_ui::log_layer();
-    let handle = start(&cfg, args, Some(layer.boxed()), 1.0)?;
+    let (handle, cfg) = start(origin, args, None, Some(layer.boxed()), 1.0)?;
     let opts = l2d_ui::ConsoleOptions {
         title: "l2d".into(),
         log: Some(log),
@@ -121,18 +176,37 @@ fn progress_line(r: &EpisodeRecord) -> String {
     line
 }
 
-/// Run `tasks` headless, printing one line per episode to stderr.
-pub fn run(cfg: Config, tasks: Vec<Task>, args: &RunArgs) -> Result<ExitCode> {
-    let handle = start(&cfg, args, None, 0.0)?;
-    let mut script = tasks.into_iter();
+/// SIGINT and SIGTERM: the first one asks the agent to quit (it stops the car; the state
+/// on disk is the one after the last finished task) and sets the exit code, 130 or 143.
+fn watch_signals(commands: std::sync::mpsc::Sender<Command>) -> Result<Arc<AtomicI32>> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let caught = Arc::new(AtomicI32::new(0));
+    let mut signals =
+        signal_hook::iterator::Signals::new([SIGINT, SIGTERM]).context("cannot catch signals")?;
+    let flag = caught.clone();
+    std::thread::Builder::new()
+        .name("signals".into())
+        .spawn(move || {
+            for sig in signals.forever() {
+                if flag.swap(sig, Ordering::SeqCst) == 0 {
+                    tracing::warn!("signal {sig}: stopping after the current step");
+                    commands.send(Command::Quit).ok();
+                }
+            }
+        })
+        .context("cannot start the signal thread")?;
+    Ok(caught)
+}
+
+/// Run `tasks` headless (a new run, or after what a resumed run has left), printing one
+/// line per episode to stderr. SIGINT/SIGTERM end it as `done` would, exit code 130/143.
+pub fn run(origin: Origin, tasks: Vec<Task>, args: &RunArgs) -> Result<ExitCode> {
+    let (handle, _cfg) = start(origin, args, Some(tasks), None, 0.0)?;
+    let caught = watch_signals(handle.commands.clone())?;
     let tty = std::io::stderr().is_terminal();
     let mut failed = false;
     for event in handle.events.iter() {
         match event {
-            Event::Idle(_) => {
-                let next = script.next().unwrap_or(Task::Done);
-                handle.commands.send(Command::Run(next)).ok();
-            }
             Event::EpisodeEnded(r) => eprintln!("{}", progress_line(&r)),
             Event::Optimising(p) if p.step == p.total => {
                 eprintln!(
@@ -161,6 +235,11 @@ pub fn run(cfg: Config, tasks: Vec<Task>, args: &RunArgs) -> Result<ExitCode> {
         .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?;
     let summary = result.context("the run failed")?;
     eprintln!("{}", done_line(&summary));
+    let sig = caught.load(Ordering::SeqCst);
+    if sig != 0 {
+        eprintln!("stopped by signal {sig}: the run is saved up to its last finished task");
+        return Ok(ExitCode::from(128 + sig as u8));
+    }
     Ok(if failed {
         ExitCode::FAILURE
     } else {

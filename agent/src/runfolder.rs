@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail};
 
-use crate::checkpoint::crc32::{Crc32, crc32};
+use crate::checkpoint::crc32;
 
 /// An open run folder, locked against other l2d processes for as long as it lives.
 #[derive(Debug)]
@@ -231,12 +231,12 @@ impl RunFolder {
             .write_all(line.as_bytes())
             .and_then(|()| self.events.sync_data())
             .with_context(|| format!("cannot append to {}", path.display()))?;
-        let mut c = Crc32::resume(self.events_mark.crc32);
+        let mut c = crc32fast::Hasher::new_with_initial(self.events_mark.crc32);
         c.update(line.as_bytes());
         self.events_mark = EventsMark {
             lines: self.events_mark.lines + 1,
             bytes: self.events_mark.bytes + line.len() as u64,
-            crc32: c.value(),
+            crc32: c.finalize(),
         };
         Ok(())
     }
@@ -259,7 +259,10 @@ impl RunFolder {
         }
         let head = &data[..covered];
         let lines = head.iter().filter(|&&b| b == b'\n').count() as u64;
-        if crc32(head) != mark.crc32 || lines != mark.lines || head.last().is_some_and(|&b| b != b'\n') {
+        if crc32(head) != mark.crc32
+            || lines != mark.lines
+            || head.last().is_some_and(|&b| b != b'\n')
+        {
             bail!(
                 "{}: its first {} lines are not the ones the checkpoint recorded: damaged or edited",
                 path.display(),
@@ -356,15 +359,21 @@ mod tests {
         let cfg = serde_json::json!({"seed": 1});
         let mut run = RunFolder::create(&d, &cfg).unwrap();
         run.commit_config().unwrap();
-        run.append_event(&serde_json::json!({"task": "train"})).unwrap();
+        run.append_event(&serde_json::json!({"task": "train"}))
+            .unwrap();
         let mark = run.events_mark();
-        run.append_event(&serde_json::json!({"task": "test"})).unwrap();
+        run.append_event(&serde_json::json!({"task": "test"}))
+            .unwrap();
         drop(run);
         // A crash after the second line, before its checkpoint: the line is cut.
         let mut run = RunFolder::open(&d).unwrap();
         assert_eq!(run.check_events(&mark).unwrap(), 16);
-        assert_eq!(std::fs::metadata(d.join(EVENTS_FILE)).unwrap().len(), mark.bytes);
-        run.append_event(&serde_json::json!({"task": "undo"})).unwrap();
+        assert_eq!(
+            std::fs::metadata(d.join(EVENTS_FILE)).unwrap().len(),
+            mark.bytes
+        );
+        run.append_event(&serde_json::json!({"task": "undo"}))
+            .unwrap();
         let text = std::fs::read_to_string(d.join(EVENTS_FILE)).unwrap();
         assert_eq!(text, "{\"task\":\"train\"}\n{\"task\":\"undo\"}\n");
         // Fewer bytes than the mark, or other bytes: refused, naming the file.
@@ -387,10 +396,14 @@ mod tests {
         std::fs::write(run.checkpoint_dir().join("manifest.json"), "x").unwrap();
         drop(run);
         let e = RunFolder::open(&d).unwrap_err().to_string();
-        assert!(e.contains("config.json is missing") && e.contains("start it again"), "{e}");
+        assert!(
+            e.contains("config.json is missing") && e.contains("start it again"),
+            "{e}"
+        );
         let mut run = RunFolder::create(&d, &cfg).unwrap();
         assert!(!run.checkpoint_dir().exists());
-        run.append_event(&serde_json::json!({"task": "train"})).unwrap();
+        run.append_event(&serde_json::json!({"task": "train"}))
+            .unwrap();
         drop(run);
         let e = RunFolder::create(&d, &cfg).unwrap_err().to_string();
         assert!(e.contains("non-empty events.jsonl"), "{e}");

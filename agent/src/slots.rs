@@ -391,7 +391,10 @@ mod tests {
         assert!(json.len() < 200, "{json}");
         let (a2, b2): (SlotVec<f32>, SlotVec<f32>) =
             with_chunk_codec(store.clone(), || serde_json::from_str(&json)).unwrap();
-        assert_eq!((a2.get(5), b2.get(5), b2.get(99_999)), (&[1.5][..], &[3.5][..], &[2.5][..]));
+        assert_eq!(
+            (a2.get(5), b2.get(5), b2.get(99_999)),
+            (&[1.5][..], &[3.5][..], &[2.5][..])
+        );
         assert_eq!(a2, a);
         let last = a2.chunks.len() - 1;
         let shared = |x: &SlotVec<f32>| Arc::as_ptr(x.chunks[last].as_ref().unwrap());

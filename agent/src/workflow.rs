@@ -484,9 +484,10 @@ impl Agent {
         }
         loop {
             match self.commands.try_recv() {
-                Ok(Command::Run(t)) => {
-                    self.refuse(format!("{} refused: this run follows its task script", t.name()))
-                }
+                Ok(Command::Run(t)) => self.refuse(format!(
+                    "{} refused: this run follows its task script",
+                    t.name()
+                )),
                 Ok(cmd) => return cmd,
                 Err(TryRecvError::Disconnected) => return Command::Quit,
                 Err(TryRecvError::Empty) => {

@@ -101,6 +101,8 @@ fn start_paced(name: &str, policy: PolicyKind, realtime: f32) -> (AgentHandle, s
         },
         policy_step_s: 0.1,
         realtime,
+        start: workflow::Start::New,
+        script: None,
     })
     .unwrap();
     (handle, dir)
@@ -228,12 +230,17 @@ fn a_test_drive_continues_after_each_disengagement_until_the_route_ends() {
     }
     assert_eq!(s.episodes.last().unwrap().end, "route_complete");
     assert_eq!(s.table.test.disengagements as usize, s.episodes.len() - 1);
-    // The run folder: a summary identical to the returned one, a line per finished task.
+    // The run folder: a summary identical to the returned one, a line per finished task
+    // (the test drive, then done).
     let on_disk: Summary =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(on_disk, s);
     let events = std::fs::read_to_string(dir.join("events.jsonl")).unwrap();
-    assert_eq!(events.lines().count(), 1);
+    let tasks: Vec<String> = events
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["task"].to_string())
+        .collect();
+    assert_eq!(tasks, ["\"test\"", "\"done\""]);
     std::fs::remove_dir_all(dir).ok();
 }
 

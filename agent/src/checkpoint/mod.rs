@@ -47,7 +47,6 @@
 //! `model.safetensors` (this generation's or the previous one's, else damaged). Every
 //! failure names the file and what is wrong.
 
-pub mod crc32;
 pub mod split;
 
 use std::borrow::Cow;
@@ -66,8 +65,18 @@ use serde::{Deserialize, Serialize};
 
 use crate::runfolder::{EventsMark, RunFolder, write_atomic};
 use crate::slots::{AnyChunk, ChunkCodec, with_chunk_codec};
-use crc32::{crc32, hex};
 use split::{Tensor, elem_size};
+
+/// The CRC-32 (IEEE, as zlib's) of `bytes`: the checksum of every checkpoint file. Check a
+/// file by hand with `python3 -c "import zlib,sys; print('%08x' % zlib.crc32(open(sys.argv[1],'rb').read()))" FILE`.
+pub fn crc32(bytes: &[u8]) -> u32 {
+    crc32fast::hash(bytes)
+}
+
+/// A checksum as written in the manifest: eight lowercase hex digits.
+pub fn hex(crc: u32) -> String {
+    format!("{crc:08x}")
+}
 
 /// The manifest's file name.
 pub const MANIFEST: &str = "manifest.json";
@@ -162,7 +171,8 @@ pub struct Loaded<T> {
 }
 
 fn chunk_path(dir: &Path, id: u64) -> PathBuf {
-    dir.join(REPLAY_DIR).join(format!("chunk-{id:08}.safetensors"))
+    dir.join(REPLAY_DIR)
+        .join(format!("chunk-{id:08}.safetensors"))
 }
 
 fn state_name(generation: u64) -> String {
@@ -200,9 +210,11 @@ fn chunk_file(chunk: &AnyChunk) -> Result<Vec<u8>> {
         ),
     };
     let size = elem_size(dtype);
-    let used = data.iter().rposition(|&b| b != 0).map_or(0, |i| i / size + 1);
-    let view =
-        safetensors::tensor::TensorView::new(dtype, vec![used], &data[..used * size])?;
+    let used = data
+        .iter()
+        .rposition(|&b| b != 0)
+        .map_or(0, |i| i / size + 1);
+    let view = safetensors::tensor::TensorView::new(dtype, vec![used], &data[..used * size])?;
     let meta = HashMap::from([("len".to_string(), chunk.len().to_string())]);
     Ok(safetensors::serialize([("data", view)], Some(meta))?)
 }
@@ -217,7 +229,9 @@ fn read_chunk(bytes: &[u8]) -> Result<AnyChunk> {
         .and_then(|m| m.get("len"))
         .and_then(|l| l.parse().ok())
         .context("no chunk length in its metadata")?;
-    let t = st.tensor("data").map_err(|e| anyhow!("no tensor `data`: {e}"))?;
+    let t = st
+        .tensor("data")
+        .map_err(|e| anyhow!("no tensor `data`: {e}"))?;
     let data = t.data();
     let size = elem_size(t.dtype());
     ensure!(
@@ -288,10 +302,9 @@ impl ChunkCodec for ReadCodec {
     }
 
     fn get(&mut self, id: u64) -> Result<AnyChunk, String> {
-        self.chunks
-            .get(&id)
-            .cloned()
-            .ok_or_else(|| format!("the state refers to replay chunk {id}, which the manifest does not list"))
+        self.chunks.get(&id).cloned().ok_or_else(|| {
+            format!("the state refers to replay chunk {id}, which the manifest does not list")
+        })
     }
 }
 
@@ -348,7 +361,15 @@ impl Checkpointer {
 
         let mut written: Vec<PathBuf> = Vec::new();
         let result = self.write_generation(
-            run, generation, &skeleton, &tensors, next, &used, &fresh, summary, model,
+            run,
+            generation,
+            &skeleton,
+            &tensors,
+            next,
+            &used,
+            &fresh,
+            summary,
+            model,
             &mut written,
         );
         let new_known = match result {
@@ -418,8 +439,7 @@ impl Checkpointer {
         let views = tensors
             .iter()
             .map(|t| {
-                let view =
-                    safetensors::tensor::TensorView::new(t.dtype, vec![t.len()], &t.data)?;
+                let view = safetensors::tensor::TensorView::new(t.dtype, vec![t.len()], &t.data)?;
                 Ok((t.name.as_str(), view))
             })
             .collect::<Result<Vec<_>>>()?;
@@ -427,8 +447,8 @@ impl Checkpointer {
             (STATE_KEY.to_string(), serde_json::to_string(skeleton)?),
             ("l2d.generation".to_string(), generation.to_string()),
         ]);
-        let state = safetensors::serialize(views, Some(meta))
-            .context("cannot lay out the state file")?;
+        let state =
+            safetensors::serialize(views, Some(meta)).context("cannot lay out the state file")?;
         let state_path = self.dir.join(state_name(generation));
         written.push(state_path.clone());
         write_synced(&state_path, &state)?;
@@ -497,7 +517,11 @@ impl Checkpointer {
         model: Option<&[u8]>,
     ) -> Result<()> {
         let files = [
-            (run.dir().join(crate::runfolder::SUMMARY_FILE), Some(summary), self.summary_crc),
+            (
+                run.dir().join(crate::runfolder::SUMMARY_FILE),
+                Some(summary),
+                self.summary_crc,
+            ),
             (self.dir.join(MODEL), model, self.model_crc),
         ];
         for (path, bytes, recorded) in files {
@@ -541,10 +565,11 @@ impl Checkpointer {
             };
             for e in entries.flatten() {
                 let name = e.file_name().to_string_lossy().into_owned();
-                if e.path().is_file() && !keep(&name) {
-                    if let Err(err) = std::fs::remove_file(e.path()) {
-                        tracing::warn!("cannot remove {}: {err}", e.path().display());
-                    }
+                if e.path().is_file()
+                    && !keep(&name)
+                    && let Err(err) = std::fs::remove_file(e.path())
+                {
+                    tracing::warn!("cannot remove {}: {err}", e.path().display());
                 }
             }
         };
@@ -554,7 +579,9 @@ impl Checkpointer {
                 || n == keep_state
                 || !(n.starts_with("state-") || n.starts_with('.'))
         });
-        sweep(&self.dir.join(REPLAY_DIR), &|n: &str| keep_chunks.contains(n));
+        sweep(&self.dir.join(REPLAY_DIR), &|n: &str| {
+            keep_chunks.contains(n)
+        });
     }
 }
 
@@ -591,7 +618,8 @@ fn parse_manifest(path: &Path, bytes: &[u8]) -> Result<Manifest> {
             hex(crc32(body.as_bytes()))
         )));
     }
-    let m: Manifest = serde_json::from_str(body).map_err(|e| what(&format!("bad contents: {e}")))?;
+    let m: Manifest =
+        serde_json::from_str(body).map_err(|e| what(&format!("bad contents: {e}")))?;
     ensure!(
         m.version == VERSION,
         "{}: checkpoint format version {} (this l2d reads version {VERSION})",
@@ -694,8 +722,7 @@ pub fn load<T: DeserializeOwned>(run: &mut RunFolder) -> Result<Loaded<T>> {
         .and_then(|mm| mm.get(STATE_KEY))
         .ok_or_else(|| anyhow!("{}: no run state in its metadata", spath.display()))
         .and_then(|s| {
-            serde_json::from_str(s)
-                .map_err(|e| anyhow!("{}: bad run state: {e}", spath.display()))
+            serde_json::from_str(s).map_err(|e| anyhow!("{}: bad run state: {e}", spath.display()))
         })?;
     let tensors: HashMap<String, Tensor> = st
         .tensors()
@@ -733,8 +760,8 @@ pub fn load<T: DeserializeOwned>(run: &mut RunFolder) -> Result<Loaded<T>> {
     check_derived(&dir.join(MODEL), m.model.as_ref())?;
 
     let codec = Rc::new(RefCell::new(ReadCodec { chunks }));
-    let state: T = with_chunk_codec(codec.clone(), || split::join(&skeleton, &tensors))
-        .map_err(|e| {
+    let state: T =
+        with_chunk_codec(codec.clone(), || split::join(&skeleton, &tensors)).map_err(|e| {
             anyhow!(
                 "{}: does not hold a run state this l2d can read: {e}",
                 spath.display()

@@ -1131,9 +1131,20 @@ mod tests {
         assert_eq!(tensors[1].data.len(), 256);
         assert_eq!(tensors[2].dtype, Dtype::U32);
         // Short runs stay JSON; the second weight vector (5 values) too.
-        assert_eq!(skel["kinds"][1]["New"]["short"].as_array().map(Vec::len), Some(2));
-        assert_eq!(skel["kinds"][1]["New"]["weights"][1].as_array().map(Vec::len), Some(5));
-        assert_eq!(skel["kinds"][1]["New"]["frames"]["$tensor"], "kinds.1.New.frames");
+        assert_eq!(
+            skel["kinds"][1]["New"]["short"].as_array().map(Vec::len),
+            Some(2)
+        );
+        assert_eq!(
+            skel["kinds"][1]["New"]["weights"][1]
+                .as_array()
+                .map(Vec::len),
+            Some(5)
+        );
+        assert_eq!(
+            skel["kinds"][1]["New"]["frames"]["$tensor"],
+            "kinds.1.New.frames"
+        );
         // Through text, as the checkpoint stores it.
         let text = serde_json::to_string(&skel).unwrap();
         let skel: Value = serde_json::from_str(&text).unwrap();
@@ -1167,7 +1178,10 @@ mod tests {
             tensors.into_iter().map(|t| (t.name.clone(), t)).collect();
         let frames = map.remove("kinds.1.New.frames").unwrap();
         let e = join::<Outer>(&skel, &map).unwrap_err().to_string();
-        assert!(e.contains("kinds.1.New.frames") && e.contains("missing"), "{e}");
+        assert!(
+            e.contains("kinds.1.New.frames") && e.contains("missing"),
+            "{e}"
+        );
         map.insert(
             "kinds.1.New.frames".into(),
             Tensor {
