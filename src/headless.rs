@@ -121,11 +121,25 @@ fn progress_line(r: &EpisodeRecord) -> String {
     line
 }
 
+/// A progress bar for one optimisation phase of `total` steps.
+fn optimise_bar(total: u64) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(total);
+    let style = indicatif::ProgressStyle::with_template(
+        "  optimising [{bar:30}] {pos}/{len} {eta} left  {msg}",
+    )
+    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+    .progress_chars("=> ");
+    bar.set_style(style);
+    bar
+}
+
 /// Run `tasks` headless, printing one line per episode to stderr.
 pub fn run(cfg: Config, tasks: Vec<Task>, args: &RunArgs) -> Result<ExitCode> {
     let handle = start(&cfg, args, None, 0.0)?;
     let mut script = tasks.into_iter();
     let tty = std::io::stderr().is_terminal();
+    // The optimisation progress bar, drawn only when stderr is a terminal.
+    let mut bar: Option<indicatif::ProgressBar> = None;
     let mut failed = false;
     for event in handle.events.iter() {
         match event {
@@ -135,16 +149,21 @@ pub fn run(cfg: Config, tasks: Vec<Task>, args: &RunArgs) -> Result<ExitCode> {
             }
             Event::EpisodeEnded(r) => eprintln!("{}", progress_line(&r)),
             Event::Optimising(p) if p.step == p.total => {
+                if let Some(b) = bar.take() {
+                    b.finish_and_clear();
+                }
                 eprintln!(
                     "  optimised {} steps in {:.1} s, critic {:.4}, actor {:.4}",
                     p.total, p.elapsed_s, p.critic_loss, p.actor_loss
                 );
             }
-            Event::Optimising(p) if tty && p.step % 10 == 0 => {
-                eprint!(
-                    "\r  optimising {}/{} ({:.0} s left)   ",
-                    p.step, p.total, p.eta_s
-                );
+            Event::Optimising(p) if tty => {
+                let b = bar.get_or_insert_with(|| optimise_bar(p.total as u64));
+                b.set_position(p.step as u64);
+                b.set_message(format!(
+                    "critic {:.4} actor {:.4}",
+                    p.critic_loss, p.actor_loss
+                ));
             }
             Event::Undone { task, index } => eprintln!("undone: {} {index}", task.name()),
             Event::Refused(why) => eprintln!("refused: {why}"),
