@@ -176,6 +176,18 @@ fn progress_line(r: &EpisodeRecord) -> String {
     line
 }
 
+/// A progress bar for one optimisation phase of `total` steps.
+fn optimise_bar(total: u64) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(total);
+    let style = indicatif::ProgressStyle::with_template(
+        "  optimising [{bar:30}] {pos}/{len} {eta} left  {msg}",
+    )
+    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+    .progress_chars("=> ");
+    bar.set_style(style);
+    bar
+}
+
 /// SIGINT and SIGTERM: the first one asks the agent to quit (it stops the car; the state
 /// on disk is the one after the last finished task) and sets the exit code, 130 or 143.
 fn watch_signals(commands: std::sync::mpsc::Sender<Command>) -> Result<Arc<AtomicI32>> {
@@ -204,21 +216,28 @@ pub fn run(origin: Origin, tasks: Vec<Task>, args: &RunArgs) -> Result<ExitCode>
     let (handle, _cfg) = start(origin, args, Some(tasks), None, 0.0)?;
     let caught = watch_signals(handle.commands.clone())?;
     let tty = std::io::stderr().is_terminal();
+    // The optimisation progress bar, drawn only when stderr is a terminal.
+    let mut bar: Option<indicatif::ProgressBar> = None;
     let mut failed = false;
     for event in handle.events.iter() {
         match event {
             Event::EpisodeEnded(r) => eprintln!("{}", progress_line(&r)),
             Event::Optimising(p) if p.step == p.total => {
+                if let Some(b) = bar.take() {
+                    b.finish_and_clear();
+                }
                 eprintln!(
                     "  optimised {} steps in {:.1} s, critic {:.4}, actor {:.4}",
                     p.total, p.elapsed_s, p.critic_loss, p.actor_loss
                 );
             }
-            Event::Optimising(p) if tty && p.step % 10 == 0 => {
-                eprint!(
-                    "\r  optimising {}/{} ({:.0} s left)   ",
-                    p.step, p.total, p.eta_s
-                );
+            Event::Optimising(p) if tty => {
+                let b = bar.get_or_insert_with(|| optimise_bar(p.total as u64));
+                b.set_position(p.step as u64);
+                b.set_message(format!(
+                    "critic {:.4} actor {:.4}",
+                    p.critic_loss, p.actor_loss
+                ));
             }
             Event::Undone { task, index } => eprintln!("undone: {} {index}", task.name()),
             Event::Refused(why) => eprintln!("refused: {why}"),
