@@ -454,8 +454,10 @@ fn truncate_half(b: &mut Vec<u8>) {
 
 #[test]
 fn every_damaged_file_is_refused_with_its_name() {
+    // A run killed after its third task's event line, before that task's checkpoint: a
+    // resume would cut the line, a refused one must not.
     let good = scratch("damaged-good");
-    run_ok(&new_run(&good, "train*2"));
+    run_until(&new_run(&good, "train*3"), "event:3", None).kill();
     let ckpt = good.join("checkpoint");
     let state = std::fs::read_dir(&ckpt)
         .unwrap()
@@ -553,7 +555,7 @@ fn every_damaged_file_is_refused_with_its_name() {
         ),
         (
             "events.jsonl",
-            Box::new(|d| edit(&d.join("events.jsonl"), |b| flip_middle(b))),
+            Box::new(|d| edit(&d.join("events.jsonl"), |b| b[10] ^= 0x40)),
             "damaged",
         ),
         (

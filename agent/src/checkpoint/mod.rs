@@ -747,12 +747,6 @@ pub fn load<T: DeserializeOwned>(run: &mut RunFolder) -> Result<Loaded<T>> {
         chunks.insert(c.id, chunk);
     }
 
-    let dropped_event_bytes = run.check_events(&EventsMark {
-        lines: m.events.lines,
-        bytes: m.events.bytes,
-        crc32: u32::from_str_radix(&m.events.crc32, 16)
-            .map_err(|_| anyhow!("{}: bad events checksum", mpath.display()))?,
-    })?;
     check_derived(
         &run.dir().join(crate::runfolder::SUMMARY_FILE),
         Some(&m.summary),
@@ -767,6 +761,13 @@ pub fn load<T: DeserializeOwned>(run: &mut RunFolder) -> Result<Loaded<T>> {
                 spath.display()
             )
         })?;
+    // Last, as it may cut the file: a refused resume leaves the folder as it was.
+    let dropped_event_bytes = run.check_events(&EventsMark {
+        lines: m.events.lines,
+        bytes: m.events.bytes,
+        crc32: u32::from_str_radix(&m.events.crc32, 16)
+            .map_err(|_| anyhow!("{}: bad events checksum", mpath.display()))?,
+    })?;
     let chunks = Rc::try_unwrap(codec)
         .ok()
         .expect("the codec is not held elsewhere")
