@@ -397,9 +397,15 @@ fn refused(good: &Path, name: &str, damage: impl Fn(&Path), needle: &str) {
     after.retain(|(n, _)| n != "l2d.log" && n != "l2d.lock");
     let mut before = before;
     before.retain(|(n, _)| n != "l2d.log" && n != "l2d.lock");
-    assert_eq!(
-        before, after,
-        "{name}: the refused resume changed the folder"
+    let changed: Vec<&str> = before
+        .iter()
+        .chain(&after)
+        .filter(|f| !(before.contains(f) && after.contains(f)))
+        .map(|(n, _)| n.as_str())
+        .collect();
+    assert!(
+        changed.is_empty(),
+        "{name}: the refused resume changed {changed:?}"
     );
     std::fs::remove_dir_all(&dir).ok();
 }
