@@ -803,3 +803,70 @@ pub fn load<T: DeserializeOwned>(run: &mut RunFolder) -> Result<Loaded<T>> {
         dropped_event_bytes,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::slots::SlotVec;
+
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    struct Toy {
+        weights: Vec<f32>,
+        live: SlotVec<u8>,
+        undo: Vec<SlotVec<u8>>,
+    }
+
+    fn chunk_files(run: &RunFolder) -> usize {
+        std::fs::read_dir(run.checkpoint_dir().join(REPLAY_DIR))
+            .unwrap()
+            .count()
+    }
+
+    #[test]
+    fn saves_share_chunks_and_a_failed_save_keeps_the_previous_generation() {
+        let d = std::env::temp_dir().join(format!("l2d-ckpt-{}", std::process::id()));
+        std::fs::remove_dir_all(&d).ok();
+        let mut run = RunFolder::create(&d, &serde_json::json!({"seed": 1})).unwrap();
+        run.commit_config().unwrap();
+        let mut live = SlotVec::<u8>::new(300_000, 1);
+        live.set(1, &[7]);
+        live.set(299_999, &[9]);
+        let mut toy = Toy {
+            weights: (0..100).map(|i| i as f32 * 0.25).collect(),
+            undo: vec![live.clone()],
+            live,
+        };
+        let mut ck = Checkpointer::new(&run);
+        assert_eq!(ck.save(&run, &toy, b"{}\n", Some(b"model")).unwrap(), 0);
+        // Live buffer and snapshot share both chunks: each is stored once.
+        assert_eq!(chunk_files(&run), 2);
+        // One chunk changes: one new file, the unchanged chunk is not written again.
+        toy.live.set(2, &[8]);
+        run.append_event(&serde_json::json!({"task": "train"}))
+            .unwrap();
+        assert_eq!(ck.save(&run, &toy, b"{}\n", Some(b"model")).unwrap(), 1);
+        assert_eq!(chunk_files(&run), 3);
+        let saved = toy.clone();
+
+        // A save that cannot write its state file fails and leaves generation 1.
+        toy.live.set(3, &[6]);
+        toy.weights[0] = 99.0;
+        let blocker = run.checkpoint_dir().join(state_name(2));
+        std::fs::create_dir(&blocker).unwrap();
+        let e = ck.save(&run, &toy, b"{}\n", Some(b"model")).unwrap_err();
+        assert!(
+            format!("{e:#}").contains("state-000002.safetensors"),
+            "{e:#}"
+        );
+        assert_eq!(chunk_files(&run), 3, "the failed save's chunk is removed");
+        std::fs::remove_dir(&blocker).unwrap();
+        drop(ck);
+        drop(run);
+
+        let mut run = RunFolder::open(&d).unwrap();
+        let loaded = load::<Toy>(&mut run).unwrap();
+        assert_eq!(loaded.generation, 1);
+        assert_eq!(loaded.state, saved);
+        std::fs::remove_dir_all(&d).ok();
+    }
+}
