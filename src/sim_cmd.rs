@@ -218,8 +218,10 @@ pub fn run_bench(args: &BenchArgs, cfg: &Config) -> anyhow::Result<()> {
         v["input"] = serde_json::json!(input_s);
     }
     if want("optimise") {
+        // the learner as configured (`--set learner.…`), the paper's by default
         let bc = l2d_agent::bench::LearnerBenchConfig {
             steps: args.optimise_steps,
+            learner: cfg.learner.clone(),
             ..Default::default()
         };
         let r = l2d_agent::bench::learner_optimise(input, &bc)

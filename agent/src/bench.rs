@@ -1,7 +1,7 @@
 //! Speed benchmarks, one source of truth for `l2d bench` and the examples.
 //!
 //! - The real learner ([`learner_optimise`], [`learner_inference_ms`]): [`crate::Learner`]
-//!   with the paper's defaults and network, its replay filled with random transitions, then
+//!   with the paper's defaults and network (or a given `LearnerConfig`), its replay filled with random transitions, then
 //!   a warm-up and the timed optimisation steps (prioritised sampling, batch assembly, both
 //!   updates, the soft update: everything `Learner::optimise` does), and the batch-1
 //!   [`crate::Learner::policy`] latency. This is what a user's training runs.
@@ -322,6 +322,9 @@ pub struct LearnerBenchConfig {
     pub fill: usize,
     /// Seed of the learner and of the random transitions.
     pub seed: u64,
+    /// The learner's settings (the defaults: the paper's network); `optimise_steps`,
+    /// `batch_size` and `exploration_episodes` are replaced by the fields above and 0.
+    pub learner: crate::LearnerConfig,
 }
 
 impl Default for LearnerBenchConfig {
@@ -332,6 +335,7 @@ impl Default for LearnerBenchConfig {
             batch: 64,
             fill: 2000,
             seed: 0,
+            learner: crate::LearnerConfig::default(),
         }
     }
 }
@@ -389,7 +393,7 @@ fn filled_learner(
         exploration_episodes: 0,
         optimise_steps: cfg.steps.max(cfg.warmup),
         batch_size: cfg.batch,
-        ..LearnerConfig::default()
+        ..cfg.learner.clone()
     };
     let spec = ObsSpec {
         image: Some((c, h, w)),
@@ -607,6 +611,7 @@ mod tests {
             batch: 4,
             fill: 20,
             seed: 1,
+            ..LearnerBenchConfig::default()
         };
         let r = learner_optimise((3, 31, 35), &cfg).unwrap();
         assert_eq!((r.steps, r.batch, r.input.as_str()), (3, 4, "3x31x35"));
