@@ -88,7 +88,11 @@ pub struct LearnerConfig {
     /// Discount factor γ (paper: 0.9).
     pub gamma: f32,
     /// Optimisation steps per call of `optimise`, i.e. after each training episode (paper:
-    /// 250).
+    /// 250; default 500). Why 500: with 250 the critic's values have not settled after a
+    /// short episode's data arrives. Measured on the simulator with the true lane pose as
+    /// state (`cargo run --release -p l2d-agent --example drive_diag -- --truth`, seeds 1–5,
+    /// 10 training episodes, TD3, τ 0.05, pre-tanh penalty 0.3): 250 steps drove the 250 m
+    /// test route without disengagement on 2 of 5 seeds, 500 on 4 of 5, 1000 on 1 of 5.
     pub optimise_steps: u32,
     /// Transitions per optimisation step (paper: 64).
     pub batch_size: usize,
@@ -106,7 +110,11 @@ pub struct LearnerConfig {
     /// trains (paper: 0.005); `null` for no clipping.
     pub grad_clip: Option<f64>,
     /// Soft target update rate τ: `target ← τ·online + (1 − τ)·target` after each actor
-    /// update (not in the paper; TD3 and Stable-Baselines3: 0.005).
+    /// update (not in the paper; TD3 and Stable-Baselines3: 0.005; default 0.05). Why 0.05:
+    /// with 0.005 the targets lag about 200 steps, so after each episode's few hundred
+    /// optimisation steps the TD values have barely propagated (the mean Q was still rising
+    /// by ~0.1 per episode after 10 episodes) and the critic ranks neither states nor
+    /// steering. Truth-state proxy as above (500 steps): τ 0.005 — see the README figures.
     pub tau: f64,
     /// Replay buffer capacity in observation slots (≈ transitions; one extra slot per
     /// episode). Memory: see `l2d_agent::replay`.
@@ -150,7 +158,11 @@ pub struct LearnerConfig {
     /// pixels (replicating the border) and crop back at random (DrQ: 4; 0 = off, the paper).
     pub augment_pad: usize,
     /// TD3 (Fujimoto et al.): two critics with the clipped double-Q target and target
-    /// policy smoothing (off in the paper).
+    /// policy smoothing (off in the paper; on by default). Why: with DDPG's single critic
+    /// the critic was nearly linear in steering with a slope of one sign for every state,
+    /// and the actor followed it to full lock within 5 episodes (test drives of 1.6 m).
+    /// Truth-state proxy (τ 0.05, 500 steps, penalty 0.3): without TD3 2 of 5 seeds drove
+    /// the route, with it 4 of 5.
     pub td3: bool,
     /// TD3 target policy smoothing: standard deviation of the target action noise.
     pub target_noise: f32,
@@ -160,13 +172,21 @@ pub struct LearnerConfig {
     /// paper: 2, which `td3` does not imply — on Pendulum within 20,000 steps, seed 0, TD3
     /// with delay 2 did not learn (−1500) while delay 1 reached −167).
     pub policy_delay: u32,
+    /// Weight λ of a penalty `λ·mean(u²)` on the actor's pre-tanh outputs `u`, added to the
+    /// actor loss (as OpenAI Baselines' DDPG/HER `action_l2`; 0: off, the paper; default
+    /// 0.3). Why: Adam moves the actor at its learning rate whatever the gradient's size, so
+    /// a critic that is still nearly flat in steering (early, with little data) drives the
+    /// actor to saturation (|pre-tanh| ≈ 5 after 10 episodes, steering at ±1, test drives of
+    /// 1.6 m on every seed). The penalty keeps the actor where the critic has no clear
+    /// preference. Truth-state proxy: without it one seed of five still saturated.
+    pub actor_pre_tanh_l2: f32,
 }
 
 impl Default for LearnerConfig {
     fn default() -> Self {
         Self {
             gamma: 0.9,
-            optimise_steps: 250,
+            optimise_steps: 500,
             batch_size: 64,
             actor_lr: 1e-4,
             critic_lr: 1e-3,
@@ -174,7 +194,7 @@ impl Default for LearnerConfig {
             adam_beta2: 0.999,
             adam_eps: 1e-8,
             grad_clip: Some(0.005),
-            tau: 0.005,
+            tau: 0.05,
             replay_capacity: 20_000,
             per_alpha: 0.6,
             per_beta: 0.4,
@@ -193,10 +213,11 @@ impl Default for LearnerConfig {
             final_init: 3e-3,
             layer_norm: false,
             augment_pad: 0,
-            td3: false,
+            td3: true,
             target_noise: 0.2,
             target_noise_clip: 0.5,
             policy_delay: 1,
+            actor_pre_tanh_l2: 0.3,
         }
     }
 }
@@ -664,6 +685,30 @@ impl Learner {
         Ok(a.flatten_all()?.to_vec1::<f32>()?)
     }
 
+    /// The first critic's estimate `Q(obs, action)` (diagnostics: how the critic ranks
+    /// actions in a state).
+    pub fn q_value(&self, obs: &Obs, action: &[f32]) -> Result<f32> {
+        self.check_obs(obs)?;
+        ensure!(
+            action.len() == self.spec.action_dim,
+            "the action has {} dimensions, the learner expects {}",
+            action.len(),
+            self.spec.action_dim
+        );
+        let img = match (self.spec.image, obs.image) {
+            (Some(chw), Some(f)) => Some(batch::images(&[f], chw, 0, &[])?),
+            _ => None,
+        };
+        let dev = &Device::Cpu;
+        let s = Tensor::from_slice(obs.scalars, (1, self.spec.scalars), dev)?;
+        let f = self.features(&self.enc.detached(), img.as_ref(), &s)?;
+        let a = Tensor::from_slice(action, (1, self.spec.action_dim), dev)?;
+        let q = self
+            .critic_head
+            .forward(&self.critics[0].detached(), &Tensor::cat(&[&f, &a], 1)?)?;
+        Ok(q.flatten_all()?.to_vec1::<f32>()?[0])
+    }
+
     /// Store a transition `obs —action→ next` with its reward; `done` marks a terminal state
     /// (no bootstrapping from `next`), not a time limit.
     pub fn remember(
@@ -906,7 +951,11 @@ impl Learner {
             let q = self
                 .critic_head
                 .forward(&self.critics[0].detached(), &Tensor::cat(&[&fd, &a], 1)?)?;
-            let loss = q.mean_all()?.neg()?;
+            let mut loss = q.mean_all()?.neg()?;
+            if self.cfg.actor_pre_tanh_l2 > 0.0 {
+                let pen = (pre.sqr()?.mean_all()? * f64::from(self.cfg.actor_pre_tanh_l2))?;
+                loss = (loss + pen)?;
+            }
             let mut grads = loss.backward()?;
             let norm = match self.cfg.grad_clip {
                 Some(max) => clip_grad_norm(&mut grads, self.actor_opt.vars(), max)?,
