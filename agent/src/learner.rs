@@ -114,7 +114,8 @@ pub struct LearnerConfig {
     /// with 0.005 the targets lag about 200 steps, so after each episode's few hundred
     /// optimisation steps the TD values have barely propagated (the mean Q was still rising
     /// by ~0.1 per episode after 10 episodes) and the critic ranks neither states nor
-    /// steering. Truth-state proxy as above (500 steps): τ 0.005 — see the README figures.
+    /// steering. Truth-state proxy as above (500 steps): τ 0.005 drove the route on 1 of 5
+    /// seeds, τ 0.05 on 4 of 5.
     pub tau: f64,
     /// Replay buffer capacity in observation slots (≈ transitions; one extra slot per
     /// episode). Memory: see `l2d_agent::replay`.

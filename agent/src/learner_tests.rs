@@ -348,6 +348,10 @@ fn the_actor_learns_a_one_step_task() {
         mlp_encoder: vec![32],
         hidden: 32,
         exploration: ExplorationPolicy::Uniform,
+        // The penalty pulls the action towards 0, off the target this test checks; plain
+        // DDPG (one critic) is the gradient path under test.
+        actor_pre_tanh_l2: 0.0,
+        td3: false,
         ..LearnerConfig::default()
     };
     let spec = ObsSpec {
@@ -416,6 +420,7 @@ fn the_actor_learns_a_one_step_task_from_pixels() {
         grad_clip: None,
         hidden: 16,
         exploration: ExplorationPolicy::Uniform,
+        actor_pre_tanh_l2: 0.0,
         ..LearnerConfig::default()
     };
     let spec = ObsSpec {
