@@ -9,6 +9,22 @@
 # the training distances, the test drive's first-segment distance, its disengagements over
 # the route and metres per disengagement, and the count of seeds that drove the route
 # clean. Each run takes minutes (10 × 500 optimisation steps of batch 64 on the CPU).
+#
+# Measured 2026-12-12 on the shared 2-core machine (4 helpers running; 40–100 s per
+# optimisation), seed 1 and 2, 10 training episodes from pixels, test drive continued after
+# each disengagement (figures from `cargo run --release -p l2d-agent --example drive_diag --
+# --seed N --episodes 10 --segments 20|30 [--learner JSON]`, same learner, sim and tasks;
+# this script itself was not run end to end for lack of time):
+#   zero policy (8 km/h):     seed 1: first segment 26.1 m, 23 disengagements (10.9 m each)
+#                              seed 2: first segment 22.4 m, 24 disengagements (10.4 m each)
+#   before (DDPG, τ 0.005, 250 steps): seed 1: 1.6 m, 100 disengagements over 157 m
+#                              seed 2: 1.7 m, 100 disengagements over 171 m (steering at ±1)
+#   now (defaults: TD3, τ 0.05, 500 steps, pre-tanh penalty 0.3):
+#                              seed 1: 11.5 m, ≥ 20 disengagements (run capped at 20)
+#                              seed 2: 11.3 m, 19 disengagements over 250 m (13.2 m each)
+#   now + `layer_norm` + `augment_pad` 4 (options, not defaults):
+#                              seed 1: 64.0 m, 8 disengagements over 250 m (31 m each)
+# The goal (4 of 5 seeds without disengagement) is not met.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 seeds=()
@@ -36,8 +52,8 @@ for s in seeds:
     first = test[0]["distance_m"] if test else 0.0
     clean += t["disengagements"] == 0
     mpd = t["meters_per_disengagement"]
-    print(f"seed {s}: train {train} m; test first segment {first:.1} m, "
-          f"{t['disengagements']} disengagements over {t['distance_m']:.1} m"
-          + (f", {mpd:.1} m per disengagement" if mpd else ""))
+    print(f"seed {s}: train {train} m; test first segment {first:.1f} m, "
+          f"{t['disengagements']} disengagements over {t['distance_m']:.1f} m"
+          + (f", {mpd:.1f} m per disengagement" if mpd else ""))
 print(f"{clean}/{len(seeds)} seeds drove the test route without disengagement")
 PY
