@@ -78,6 +78,8 @@ fn config(td3: bool) -> LearnerConfig {
         hidden: 128,
         td3,
         policy_delay: 1,
+        // Swing-up needs full torque; the driving default's pull towards 0 does not apply.
+        actor_pre_tanh_l2: 0.0,
         ..LearnerConfig::default()
     }
 }
