@@ -19,11 +19,12 @@
 #                              seed 2: first segment 22.4 m, 24 disengagements (10.4 m each)
 #   before (DDPG, τ 0.005, 250 steps): seed 1: 1.6 m, 100 disengagements over 157 m
 #                              seed 2: 1.7 m, 100 disengagements over 171 m (steering at ±1)
-#   now (defaults: TD3, τ 0.05, 500 steps, pre-tanh penalty 0.3):
+#   TD3, τ 0.05, 500 steps, pre-tanh penalty 0.3, no LayerNorm, no shifts:
 #                              seed 1: 11.5 m, ≥ 20 disengagements (run capped at 20)
 #                              seed 2: 11.3 m, 19 disengagements over 250 m (13.2 m each)
-#   now + `layer_norm` + `augment_pad` 4 (options, not defaults):
+#   now (the defaults: the above + `layer_norm` + `augment_pad` 4):
 #                              seed 1: 64.0 m, 8 disengagements over 250 m (31 m each)
+#                              seed 2: 103.0 m, 3 disengagements over 250 m (83 m each)
 # The goal (4 of 5 seeds without disengagement) is not met.
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -80,6 +80,8 @@ fn config(td3: bool) -> LearnerConfig {
         policy_delay: 1,
         // Swing-up needs full torque; the driving default's pull towards 0 does not apply.
         actor_pre_tanh_l2: 0.0,
+        // The LayerNorm default is for the conv encoder's features.
+        layer_norm: false,
         ..LearnerConfig::default()
     }
 }

@@ -153,10 +153,16 @@ pub struct LearnerConfig {
     /// Bound of the uniform initialisation of the heads' output layers (Lillicrap et al.:
     /// 3e-3).
     pub final_init: f32,
-    /// A LayerNorm on the encoder's flattened features (SAC-AE; off in the paper).
+    /// A LayerNorm on the encoder's flattened features (SAC-AE; off in the paper; on by
+    /// default). Measured from pixels with `augment_pad` 4, 10 training episodes (the other
+    /// defaults as here; `cargo run --release -p l2d-agent --example drive_diag -- --seed N
+    /// --episodes 10`): without both, the test drive's first segment was 11.5 m (seed 1) and
+    /// 11.3 m (seed 2, 19 disengagements over the 250 m route); with both 64.0 m (8
+    /// disengagements) and 103.0 m (3). The zero policy: 26.1 m (23) and 22.4 m (24).
     pub layer_norm: bool,
     /// DrQ random-shift augmentation: pad observations and next observations by this many
-    /// pixels (replicating the border) and crop back at random (DrQ: 4; 0 = off, the paper).
+    /// pixels (replicating the border) and crop back at random (DrQ: 4; 0 = off, the paper;
+    /// default 4, measured together with `layer_norm`, see there).
     pub augment_pad: usize,
     /// TD3 (Fujimoto et al.): two critics with the clipped double-Q target and target
     /// policy smoothing (off in the paper; on by default). Why: with DDPG's single critic
@@ -212,8 +218,8 @@ impl Default for LearnerConfig {
             mlp_encoder: vec![],
             hidden: 8,
             final_init: 3e-3,
-            layer_norm: false,
-            augment_pad: 0,
+            layer_norm: true,
+            augment_pad: 4,
             td3: true,
             target_noise: 0.2,
             target_noise_clip: 0.5,

@@ -100,6 +100,9 @@ fn ten_training_episodes_drive_further_than_the_zero_policy() {
     let zero = zero_policy_m(&mut veh);
     let cfg = LearnerConfig {
         mlp_encoder: vec![64],
+        // The LayerNorm is for the conv encoder's features; on these 64 MLP features it
+        // hurt (truth-state proxy, seeds 1–5: 2 of 5 drove the route with it, 4 without).
+        layer_norm: false,
         ..LearnerConfig::default()
     };
     let spec = ObsSpec {
