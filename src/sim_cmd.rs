@@ -218,32 +218,42 @@ pub fn run_bench(args: &BenchArgs, cfg: &Config) -> anyhow::Result<()> {
         v["input"] = serde_json::json!(input_s);
     }
     if want("optimise") {
-        // the learner as configured (`--set learner.…`), the paper's by default
-        let bc = l2d_agent::bench::LearnerBenchConfig {
-            steps: args.optimise_steps,
-            learner: cfg.learner.clone(),
-            ..Default::default()
-        };
-        let r = l2d_agent::bench::learner_optimise(input, &bc)
-            .context("the optimisation benchmark failed")?;
-        let key = if r.steps == 250 {
-            "optimise_250_steps_s".to_string()
-        } else {
-            format!("optimise_{}_steps_s", r.steps)
-        };
-        v[key.as_str()] = serde_json::json!(r.seconds);
-        v["threads"] = serde_json::json!(r.threads);
-        let cpu = match r.cpu_seconds {
-            Some(s) => {
-                v["optimise_cpu_s"] = serde_json::json!(s);
-                format!(", {s:.2} CPU-seconds")
+        // The paper's DDPG (one critic, no LayerNorm, no shifts: the network and step that
+        // `shared/bench/torch_ddpg.py` runs), then the learner as configured (`--set
+        // learner.…`; by default TD3's twin critics, LayerNorm and shifted images).
+        let paper = l2d_agent::bench::paper_ddpg(&cfg.learner);
+        let runs = [("", paper.clone()), ("_configured", cfg.learner.clone())];
+        for (suffix, learner) in runs {
+            if suffix == "_configured" && same_network(&learner, &paper) {
+                continue;
             }
-            None => String::new(),
-        };
-        text.push(format!(
-            "optimise: {} steps of batch {} in {:.2} s{cpu} ({input_s}, the paper's network, {} threads)",
-            r.steps, r.batch, r.seconds, r.threads
-        ));
+            let bc = l2d_agent::bench::LearnerBenchConfig {
+                steps: args.optimise_steps,
+                learner,
+                ..Default::default()
+            };
+            let r = l2d_agent::bench::learner_optimise(input, &bc)
+                .context("the optimisation benchmark failed")?;
+            let key = format!("optimise_{}_steps{suffix}_s", r.steps);
+            v[key.as_str()] = serde_json::json!(r.seconds);
+            v["threads"] = serde_json::json!(r.threads);
+            let cpu = match r.cpu_seconds {
+                Some(s) => {
+                    v[format!("optimise{suffix}_cpu_s").as_str()] = serde_json::json!(s);
+                    format!(", {s:.2} CPU-seconds")
+                }
+                None => String::new(),
+            };
+            let what = if suffix.is_empty() {
+                "the paper's DDPG network"
+            } else {
+                "the configured learner"
+            };
+            text.push(format!(
+                "optimise: {} steps of batch {} in {:.2} s{cpu} ({input_s}, {what}, {} threads)",
+                r.steps, r.batch, r.seconds, r.threads
+            ));
+        }
     }
     if want("inference") {
         let ms = l2d_agent::bench::learner_inference_ms(input, 1000)
@@ -262,6 +272,11 @@ pub fn run_bench(args: &BenchArgs, cfg: &Config) -> anyhow::Result<()> {
         println!("cores: {cores}");
     }
     Ok(())
+}
+
+/// Whether two learner configs train the same network with the same step.
+fn same_network(a: &l2d_agent::LearnerConfig, b: &l2d_agent::LearnerConfig) -> bool {
+    serde_json::to_value(a).ok() == serde_json::to_value(b).ok()
 }
 
 #[cfg(test)]

@@ -126,6 +126,11 @@ fn bench_prints_json_with_the_learner_figures() {
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).expect(&out);
     assert!(v["optimise_2_steps_s"].as_f64().unwrap() > 0.0, "{v}");
+    // the default learner (TD3, LayerNorm, shifts) differs from the paper's DDPG: both timed
+    assert!(
+        v["optimise_2_steps_configured_s"].as_f64().unwrap() > 0.0,
+        "{v}"
+    );
     assert!(v["threads"].as_u64().unwrap() >= 1, "{v}");
     let (code, _, err) = l2d(&["bench", "--only", "inference", "--input", "3x2x64"]);
     assert_eq!(code, 2);

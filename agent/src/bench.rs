@@ -309,6 +309,19 @@ impl Agent {
     }
 }
 
+/// `cfg` turned into the paper's DDPG: one critic, no LayerNorm, no image shifts, no
+/// pre-tanh penalty (the network and step `shared/bench/torch_ddpg.py` mirrors); everything
+/// else as in `cfg`.
+pub fn paper_ddpg(cfg: &crate::LearnerConfig) -> crate::LearnerConfig {
+    crate::LearnerConfig {
+        td3: false,
+        layer_norm: false,
+        augment_pad: 0,
+        actor_pre_tanh_l2: 0.0,
+        ..cfg.clone()
+    }
+}
+
 /// How to run the real learner's benchmark ([`learner_optimise`]).
 #[derive(Clone, Debug)]
 pub struct LearnerBenchConfig {
@@ -322,7 +335,7 @@ pub struct LearnerBenchConfig {
     pub fill: usize,
     /// Seed of the learner and of the random transitions.
     pub seed: u64,
-    /// The learner's settings (the defaults: the paper's network); `optimise_steps`,
+    /// The learner's settings (by default [`paper_ddpg`] of the defaults); `optimise_steps`,
     /// `batch_size` and `exploration_episodes` are replaced by the fields above and 0.
     pub learner: crate::LearnerConfig,
 }
@@ -335,7 +348,7 @@ impl Default for LearnerBenchConfig {
             batch: 64,
             fill: 2000,
             seed: 0,
-            learner: crate::LearnerConfig::default(),
+            learner: paper_ddpg(&crate::LearnerConfig::default()),
         }
     }
 }
