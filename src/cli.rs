@@ -39,6 +39,10 @@ enum Cmd {
     Sim(crate::sim_cmd::SimArgs),
     /// Measure speed: simulator steps/s, 250 optimisation steps, actor inference.
     Bench(crate::sim_cmd::BenchArgs),
+    /// The paper's Table I: random, zero, DDPG from pixels and from the VAE over seeds.
+    Eval(crate::eval::EvalArgs),
+    /// The VAE state's tools (`l2d vae show`).
+    Vae(crate::vae_cmd::VaeArgs),
 }
 
 /// Options of the config, accepted by every subcommand.
@@ -175,6 +179,15 @@ pub fn dispatch(cli: Cli) -> Result<ExitCode> {
         Some(Cmd::Bench(a)) => {
             let cfg = load_config(&cli.config, None)?;
             crate::sim_cmd::run_bench(&a, &cfg)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Some(Cmd::Eval(a)) => {
+            let cfg = load_config(&cli.config, None)?;
+            crate::eval::run(&a, &cfg)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Some(Cmd::Vae(a)) => {
+            crate::vae_cmd::run(&a)?;
             Ok(ExitCode::SUCCESS)
         }
         Some(Cmd::Config) => {

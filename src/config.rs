@@ -7,6 +7,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, anyhow, bail};
 use l2d_agent::LearnerConfig;
+use l2d_agent::vae::VaeConfig;
 use l2d_agent::workflow::AgentConfig;
 use l2d_vehicle::{camera::CameraConfig, can::CanConfig, control::ControlConfig, sim::SimConfig};
 use serde::{Deserialize, Serialize};
@@ -88,6 +89,10 @@ pub struct Config {
     pub agent: AgentConfig,
     /// The learner: DDPG, replay, exploration noise, the networks.
     pub learner: LearnerConfig,
+    /// The VAE state (`agent.state = "vae"`) and its latent DDPG's overrides of `learner`.
+    pub vae: VaeConfig,
+    /// `l2d eval`: the learners' episode cap and test interval.
+    pub eval: crate::eval::EvalConfig,
 }
 
 impl Config {

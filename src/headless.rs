@@ -1,8 +1,9 @@
 //! Running a run: preparing its folder, logging, vehicle and agent thread, then either
-//! feeding it a task script (headless) or handing it to the console.
+//! feeding it tasks headless ([`drive`]: a task script, or `l2d eval`'s train-until-clean
+//! loop) or handing it to the console.
 
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
@@ -28,23 +29,25 @@ fn run_dir(cfg: &Config, args: &RunArgs) -> PathBuf {
     PathBuf::from(&cfg.run.recordings).join(format!("{}-s{}", stamp.replace('T', "-"), cfg.seed))
 }
 
-/// Create the run folder, start logging, build the vehicle and start the agent thread.
-fn start(
+/// Create the run folder `dir`, start logging into it, build the vehicle and start the agent
+/// thread. `realtime_default` paces the simulator unless `run.realtime` is set (0 = flat
+/// out); with 0 warnings also go to stderr.
+pub fn start_in(
     cfg: &Config,
-    args: &RunArgs,
+    dir: &Path,
     log_layer: Option<crate::logging::BoxedLayer>,
     realtime_default: f32,
 ) -> Result<AgentHandle> {
-    let dir = run_dir(cfg, args);
     // Through text, so f32 settings read as written (0.4, not 0.4000000059604645).
     let config_json: serde_json::Value = serde_json::from_str(&serde_json::to_string(cfg)?)?;
-    let run = RunFolder::create(&dir, &config_json)?;
+    let run = RunFolder::create(dir, &config_json)?;
     crate::logging::init(&run.log_path(), log_layer, realtime_default == 0.0)?;
     tracing::info!("run folder {}", dir.display());
     let vehicle = crate::vehicles::build(cfg)?;
     workflow::spawn(AgentSetup {
         config: cfg.agent.clone(),
         learner: cfg.learner.clone(),
+        vae: cfg.vae.clone(),
         image: (cfg.camera.width, cfg.camera.height),
         seed: cfg.seed,
         config_json,
@@ -56,6 +59,56 @@ fn start(
         policy_step_s: cfg.control.policy_step_s,
         realtime: cfg.run.realtime.unwrap_or(realtime_default),
     })
+}
+
+fn start(
+    cfg: &Config,
+    args: &RunArgs,
+    log_layer: Option<crate::logging::BoxedLayer>,
+    realtime_default: f32,
+) -> Result<AgentHandle> {
+    start_in(cfg, &run_dir(cfg, args), log_layer, realtime_default)
+}
+
+/// How a headless run ended.
+pub struct Driven {
+    /// The run's summary.
+    pub summary: Summary,
+    /// Whether the agent reported an error (a task failed and was rolled back).
+    pub failed: bool,
+}
+
+/// Drive a started run without a console until it finishes: every event goes to `on_event`,
+/// which answers each [`Event::Idle`] with the next task (`None`: done) and ignores the
+/// rest. Errors and refusals are printed to stderr.
+pub fn drive(
+    handle: AgentHandle,
+    mut on_event: impl FnMut(&Event) -> Option<Task>,
+) -> Result<Driven> {
+    let mut failed = false;
+    for event in handle.events.iter() {
+        let next = on_event(&event);
+        match event {
+            Event::Idle(_) => {
+                handle
+                    .commands
+                    .send(Command::Run(next.unwrap_or(Task::Done)))
+                    .ok();
+            }
+            Event::Refused(why) => eprintln!("refused: {why}"),
+            Event::Error(e) => {
+                eprintln!("error: {e}");
+                failed = true;
+            }
+            _ => {}
+        }
+    }
+    let result = handle
+        .thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?;
+    let summary = result.context("the run failed")?;
+    Ok(Driven { summary, failed })
 }
 
 /// Open the console on a run; it returns when the driver is done.
@@ -86,7 +139,7 @@ pub fn console(cfg: Config, args: &RunArgs) -> Result<ExitCode> {
 }
 
 /// The last line of a run.
-fn done_line(summary: &Summary) -> String {
+pub fn done_line(summary: &Summary) -> String {
     let t = &summary.table;
     format!(
         "done: {} training episodes, {:.1} m, {:.0} s; test {:.1} m, {} disengagements{}",
@@ -103,7 +156,7 @@ fn done_line(summary: &Summary) -> String {
 }
 
 /// One progress line for an episode.
-fn progress_line(r: &EpisodeRecord) -> String {
+pub fn progress_line(r: &EpisodeRecord) -> String {
     let name = match r.task {
         EpisodeTask::Train => format!("train {}", r.index),
         EpisodeTask::Test => format!("test {}.{}", r.index, r.segment),
@@ -126,14 +179,10 @@ pub fn run(cfg: Config, tasks: Vec<Task>, args: &RunArgs) -> Result<ExitCode> {
     let handle = start(&cfg, args, None, 0.0)?;
     let mut script = tasks.into_iter();
     let tty = std::io::stderr().is_terminal();
-    let mut failed = false;
-    for event in handle.events.iter() {
+    let driven = drive(handle, |event| {
         match event {
-            Event::Idle(_) => {
-                let next = script.next().unwrap_or(Task::Done);
-                handle.commands.send(Command::Run(next)).ok();
-            }
-            Event::EpisodeEnded(r) => eprintln!("{}", progress_line(&r)),
+            Event::Idle(_) => return script.next(),
+            Event::EpisodeEnded(r) => eprintln!("{}", progress_line(r)),
             Event::Optimising(p) if p.step == p.total => {
                 eprintln!(
                     "  optimised {} steps in {:.1} s, critic {:.4}, actor {:.4}",
@@ -147,21 +196,12 @@ pub fn run(cfg: Config, tasks: Vec<Task>, args: &RunArgs) -> Result<ExitCode> {
                 );
             }
             Event::Undone { task, index } => eprintln!("undone: {} {index}", task.name()),
-            Event::Refused(why) => eprintln!("refused: {why}"),
-            Event::Error(e) => {
-                eprintln!("error: {e}");
-                failed = true;
-            }
             _ => {}
         }
-    }
-    let result = handle
-        .thread
-        .join()
-        .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?;
-    let summary = result.context("the run failed")?;
-    eprintln!("{}", done_line(&summary));
-    Ok(if failed {
+        None
+    })?;
+    eprintln!("{}", done_line(&driven.summary));
+    Ok(if driven.failed {
         ExitCode::FAILURE
     } else {
         ExitCode::SUCCESS

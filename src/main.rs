@@ -3,10 +3,12 @@
 
 mod cli;
 mod config;
+mod eval;
 mod headless;
 mod logging;
 mod script;
 mod sim_cmd;
+mod vae_cmd;
 mod vehicles;
 
 use std::process::ExitCode;

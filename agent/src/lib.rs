@@ -21,6 +21,7 @@ pub mod runfolder;
 pub mod slots;
 pub mod summary;
 pub mod sumtree;
+pub mod vae;
 pub mod workflow;
 
 pub use learner::{

@@ -34,6 +34,9 @@ pub struct EpisodeRecord {
     pub critic_loss: Option<f32>,
     /// Mean actor loss of the optimisation after this episode.
     pub actor_loss: Option<f32>,
+    /// VAE state: the VAE's mean loss per frame in its training round after this episode.
+    #[serde(default)]
+    pub vae_loss: Option<f32>,
     /// Wall-clock seconds of the optimisation after this episode.
     pub optimise_s: Option<f32>,
     /// Whether an undo reverted this episode's task.
@@ -133,6 +136,7 @@ mod tests {
             exploring: false,
             critic_loss: None,
             actor_loss: None,
+            vae_loss: None,
             optimise_s: Some(2.0),
             undone: false,
         }

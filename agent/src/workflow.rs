@@ -26,10 +26,15 @@ use crate::messages::{
     Command, EpisodeTask, Event, OptimiseProgress, RunInfo, Status, Task, Telemetry,
 };
 use crate::policy::{
-    ActionScale, LearnedPolicy, Policy, PolicyKind, PolicySnapshot, RandomPolicy, ZeroPolicy,
+    ActionScale, LearnedPolicy, Policy, PolicyKind, PolicyReport, PolicySnapshot, RandomPolicy,
+    VaePolicy, ZeroPolicy,
 };
+use crate::vae::VaeConfig;
 use crate::runfolder::RunFolder;
 use crate::summary::{EpisodeRecord, Summary, Table};
+
+/// The file name of the VAE's weights in the checkpoint folder (`l2d vae show` reads it).
+pub const VAE_WEIGHTS_FILE: &str = "vae.safetensors";
 
 /// The state representation the learner sees.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -88,6 +93,8 @@ pub struct AgentSetup {
     pub config: AgentConfig,
     /// The learner's settings (the random policy uses its noise settings).
     pub learner: LearnerConfig,
+    /// The VAE's settings (`config.state = vae`).
+    pub vae: VaeConfig,
     /// The camera frame's width and height (the model's input).
     pub image: (usize, usize),
     /// The run's seed.
@@ -187,9 +194,14 @@ impl Agent {
                 speed_kmh: s.config.zero_speed_kmh,
             }),
             PolicyKind::Random => Policy::Random(RandomPolicy::new(&s.learner, s.seed)),
-            PolicyKind::Learned => Policy::Learned(Box::new(LearnedPolicy::new(
-                &s.learner, s.image.0, s.image.1, s.seed,
-            )?)),
+            PolicyKind::Learned => match s.config.state {
+                StateKind::Pixels => Policy::Learned(Box::new(LearnedPolicy::new(
+                    &s.learner, s.image.0, s.image.1, s.seed,
+                )?)),
+                StateKind::Vae => Policy::Vae(Box::new(VaePolicy::new(
+                    &s.learner, &s.vae, s.image.0, s.image.1, s.seed,
+                )?)),
+            },
         };
         Ok(Agent {
             learner_config: s.learner,
@@ -401,6 +413,11 @@ impl Agent {
             let tmp = dir.join(".model.safetensors.tmp");
             learner.save_weights(&tmp)?;
             crate::runfolder::sync_and_rename(&tmp, &dir.join("model.safetensors"))?;
+            if let Some(vae) = self.policy.vae() {
+                let tmp = dir.join(".vae.safetensors.tmp");
+                vae.save_weights(&tmp)?;
+                crate::runfolder::sync_and_rename(&tmp, &dir.join(VAE_WEIGHTS_FILE))?;
+            }
         }
         self.run.write_summary(&self.summary())
     }
@@ -450,9 +467,13 @@ impl Agent {
         self.emit(Event::EpisodeEnded(record.clone()));
         if self.policy.end_training_episode() {
             let started = Instant::now();
-            if let Some(report) = self.optimise()? {
-                record.critic_loss = Some(report.critic_loss);
-                record.actor_loss = report.actor_loss;
+            let report = self.optimise()?;
+            if let Some(r) = &report.ddpg {
+                record.critic_loss = Some(r.critic_loss);
+                record.actor_loss = r.actor_loss;
+            }
+            record.vae_loss = report.vae.map(|v| v.loss);
+            if report.ddpg.is_some() || report.vae.is_some() {
                 record.optimise_s = Some(started.elapsed().as_secs_f32());
             }
         }
@@ -462,7 +483,7 @@ impl Agent {
 
     /// Optimise after a training episode, reporting progress and answering commands (a quit
     /// lets the optimisation finish first, so the task completes).
-    fn optimise(&mut self) -> Result<Option<crate::OptimiseReport>> {
+    fn optimise(&mut self) -> Result<PolicyReport> {
         let started = Instant::now();
         let mut last_event: Option<Instant> = None;
         let every = Duration::from_millis(50);
@@ -510,7 +531,7 @@ impl Agent {
             }
             true
         })?;
-        if let Some(r) = &report {
+        if let Some(r) = &report.ddpg {
             tracing::info!(
                 "optimised {} steps in {:.1} s: critic {:.4}, actor {:?}, |pre-tanh| {:?}",
                 r.steps,
@@ -641,6 +662,7 @@ impl Agent {
             exploring: false,
             critic_loss: None,
             actor_loss: None,
+            vae_loss: None,
             optimise_s: None,
             undone: false,
         };

@@ -87,6 +87,7 @@ fn start_paced(name: &str, policy: PolicyKind, realtime: f32) -> (AgentHandle, s
     let handle = workflow::spawn(AgentSetup {
         config,
         learner: l2d_agent::LearnerConfig::default(),
+        vae: l2d_agent::vae::VaeConfig::default(),
         image: (4, 4),
         seed: 7,
         config_json: serde_json::json!({}),

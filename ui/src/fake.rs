@@ -390,6 +390,7 @@ impl Fake {
             exploring: task == EpisodeTask::Train && self.status().exploring,
             critic_loss: None,
             actor_loss: None,
+            vae_loss: None,
             optimise_s: None,
             undone: false,
         };

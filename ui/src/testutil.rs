@@ -58,6 +58,7 @@ pub fn record(
         exploring: false,
         critic_loss: None,
         actor_loss: None,
+        vae_loss: None,
         optimise_s: Some(5.0),
         undone: false,
     }
