@@ -1,6 +1,5 @@
 //! Running a run: preparing its folder, logging, vehicle and agent thread, then either
-//! feeding it tasks headless ([`drive`]: a task script, or `l2d eval`'s train-until-clean
-//! loop) or handing it to the console.
+//! feeding it a task script (headless) or handing it to the console.
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -70,47 +69,6 @@ fn start(
     start_in(cfg, &run_dir(cfg, args), log_layer, realtime_default)
 }
 
-/// How a headless run ended.
-pub struct Driven {
-    /// The run's summary.
-    pub summary: Summary,
-    /// Whether the agent reported an error (a task failed and was rolled back).
-    pub failed: bool,
-}
-
-/// Drive a started run without a console until it finishes: every event goes to `on_event`,
-/// which answers each [`Event::Idle`] with the next task (`None`: done) and ignores the
-/// rest. Errors and refusals are printed to stderr.
-pub fn drive(
-    handle: AgentHandle,
-    mut on_event: impl FnMut(&Event) -> Option<Task>,
-) -> Result<Driven> {
-    let mut failed = false;
-    for event in handle.events.iter() {
-        let next = on_event(&event);
-        match event {
-            Event::Idle(_) => {
-                handle
-                    .commands
-                    .send(Command::Run(next.unwrap_or(Task::Done)))
-                    .ok();
-            }
-            Event::Refused(why) => eprintln!("refused: {why}"),
-            Event::Error(e) => {
-                eprintln!("error: {e}");
-                failed = true;
-            }
-            _ => {}
-        }
-    }
-    let result = handle
-        .thread
-        .join()
-        .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?;
-    let summary = result.context("the run failed")?;
-    Ok(Driven { summary, failed })
-}
-
 /// Open the console on a run; it returns when the driver is done.
 pub fn console(cfg: Config, args: &RunArgs) -> Result<ExitCode> {
     use tracing_subscriber::Layer;
@@ -139,7 +97,7 @@ pub fn console(cfg: Config, args: &RunArgs) -> Result<ExitCode> {
 }
 
 /// The last line of a run.
-pub fn done_line(summary: &Summary) -> String {
+fn done_line(summary: &Summary) -> String {
     let t = &summary.table;
     format!(
         "done: {} training episodes, {:.1} m, {:.0} s; test {:.1} m, {} disengagements{}",
@@ -156,7 +114,7 @@ pub fn done_line(summary: &Summary) -> String {
 }
 
 /// One progress line for an episode.
-pub fn progress_line(r: &EpisodeRecord) -> String {
+fn progress_line(r: &EpisodeRecord) -> String {
     let name = match r.task {
         EpisodeTask::Train => format!("train {}", r.index),
         EpisodeTask::Test => format!("test {}.{}", r.index, r.segment),
@@ -174,34 +132,66 @@ pub fn progress_line(r: &EpisodeRecord) -> String {
     line
 }
 
+/// A progress bar for one optimisation phase of `total` steps.
+fn optimise_bar(total: u64) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(total);
+    let style = indicatif::ProgressStyle::with_template(
+        "  optimising [{bar:30}] {pos}/{len} {eta} left  {msg}",
+    )
+    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+    .progress_chars("=> ");
+    bar.set_style(style);
+    bar
+}
+
 /// Run `tasks` headless, printing one line per episode to stderr.
 pub fn run(cfg: Config, tasks: Vec<Task>, args: &RunArgs) -> Result<ExitCode> {
     let handle = start(&cfg, args, None, 0.0)?;
     let mut script = tasks.into_iter();
     let tty = std::io::stderr().is_terminal();
-    let driven = drive(handle, |event| {
+    // The optimisation progress bar, drawn only when stderr is a terminal.
+    let mut bar: Option<indicatif::ProgressBar> = None;
+    let mut failed = false;
+    for event in handle.events.iter() {
         match event {
-            Event::Idle(_) => return script.next(),
-            Event::EpisodeEnded(r) => eprintln!("{}", progress_line(r)),
+            Event::Idle(_) => {
+                let next = script.next().unwrap_or(Task::Done);
+                handle.commands.send(Command::Run(next)).ok();
+            }
+            Event::EpisodeEnded(r) => eprintln!("{}", progress_line(&r)),
             Event::Optimising(p) if p.step == p.total => {
+                if let Some(b) = bar.take() {
+                    b.finish_and_clear();
+                }
                 eprintln!(
                     "  optimised {} steps in {:.1} s, critic {:.4}, actor {:.4}",
                     p.total, p.elapsed_s, p.critic_loss, p.actor_loss
                 );
             }
-            Event::Optimising(p) if tty && p.step % 10 == 0 => {
-                eprint!(
-                    "\r  optimising {}/{} ({:.0} s left)   ",
-                    p.step, p.total, p.eta_s
-                );
+            Event::Optimising(p) if tty => {
+                let b = bar.get_or_insert_with(|| optimise_bar(p.total as u64));
+                b.set_position(p.step as u64);
+                b.set_message(format!(
+                    "critic {:.4} actor {:.4}",
+                    p.critic_loss, p.actor_loss
+                ));
             }
             Event::Undone { task, index } => eprintln!("undone: {} {index}", task.name()),
+            Event::Refused(why) => eprintln!("refused: {why}"),
+            Event::Error(e) => {
+                eprintln!("error: {e}");
+                failed = true;
+            }
             _ => {}
         }
-        None
-    })?;
-    eprintln!("{}", done_line(&driven.summary));
-    Ok(if driven.failed {
+    }
+    let result = handle
+        .thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?;
+    let summary = result.context("the run failed")?;
+    eprintln!("{}", done_line(&summary));
+    Ok(if failed {
         ExitCode::FAILURE
     } else {
         ExitCode::SUCCESS

@@ -15,7 +15,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use l2d_agent::messages::{EpisodeTask, Event, Task};
+use l2d_agent::messages::{Command, EpisodeTask, Event, Task};
+use l2d_agent::summary::Summary;
+use l2d_agent::workflow::AgentHandle;
 use l2d_agent::policy::PolicyKind;
 use l2d_agent::runfolder::write_atomic;
 use l2d_agent::summary::EpisodeRecord;
@@ -156,6 +158,47 @@ impl Schedule {
     }
 }
 
+/// How a headless run ended.
+struct Driven {
+    /// The run's summary.
+    pub summary: Summary,
+    /// Whether the agent reported an error (a task failed and was rolled back).
+    pub failed: bool,
+}
+
+/// Drive a started run without a console until it finishes: every event goes to `on_event`,
+/// which answers each [`Event::Idle`] with the next task (`None`: done) and ignores the
+/// rest. Errors and refusals are printed to stderr.
+fn drive(
+    handle: AgentHandle,
+    mut on_event: impl FnMut(&Event) -> Option<Task>,
+) -> Result<Driven> {
+    let mut failed = false;
+    for event in handle.events.iter() {
+        let next = on_event(&event);
+        match event {
+            Event::Idle(_) => {
+                handle
+                    .commands
+                    .send(Command::Run(next.unwrap_or(Task::Done)))
+                    .ok();
+            }
+            Event::Refused(why) => eprintln!("refused: {why}"),
+            Event::Error(e) => {
+                eprintln!("error: {e}");
+                failed = true;
+            }
+            _ => {}
+        }
+    }
+    let result = handle
+        .thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?;
+    let summary = result.context("the run failed")?;
+    Ok(Driven { summary, failed })
+}
+
 /// The file a finished run leaves in its folder.
 const RESULT_FILE: &str = "eval.json";
 
@@ -178,7 +221,7 @@ pub fn run_one(cfg: &Config, model: Model, seed: u64, dir: &Path, ecfg: &EvalCon
     let handle = crate::headless::start_in(cfg, dir, None, 0.0)?;
     let mut schedule = Schedule::new(ecfg.max_train_episodes, ecfg.test_every);
     let mut baseline_done = false;
-    let driven = crate::headless::drive(handle, |event| match event {
+    let driven = drive(handle, |event| match event {
         Event::Idle(status) if model.learns() => {
             let (task, finished) = schedule.next(status.train_episodes, status.exploring);
             if let Some(t) = finished {
