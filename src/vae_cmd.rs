@@ -126,7 +126,10 @@ pub fn grid(pairs: &[(Image, Image)], per_row: usize, scale: usize) -> Image {
 
 fn show(args: &ShowArgs) -> Result<()> {
     if args.rows == 0 || args.rows > 50 {
-        return Err(crate::usage(format!("invalid --rows {}: expected 1 to 50", args.rows)));
+        return Err(crate::usage(format!(
+            "invalid --rows {}: expected 1 to 50",
+            args.rows
+        )));
     }
     if args.scale == 0 || args.scale > 16 {
         return Err(crate::usage(format!(

@@ -27,11 +27,11 @@ use crate::messages::{
 };
 use crate::policy::{
     ActionScale, LearnedPolicy, Policy, PolicyKind, PolicyReport, PolicySnapshot, RandomPolicy,
-    VaePolicy, ZeroPolicy,
+    ZeroPolicy,
 };
-use crate::vae::VaeConfig;
 use crate::runfolder::RunFolder;
 use crate::summary::{EpisodeRecord, Summary, Table};
+use crate::vae::{VaeConfig, policy::VaePolicy};
 
 /// The file name of the VAE's weights in the checkpoint folder (`l2d vae show` reads it).
 pub const VAE_WEIGHTS_FILE: &str = "vae.safetensors";

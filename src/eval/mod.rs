@@ -16,11 +16,11 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use l2d_agent::messages::{Command, EpisodeTask, Event, Task};
-use l2d_agent::summary::Summary;
-use l2d_agent::workflow::AgentHandle;
 use l2d_agent::policy::PolicyKind;
 use l2d_agent::runfolder::write_atomic;
 use l2d_agent::summary::EpisodeRecord;
+use l2d_agent::summary::Summary;
+use l2d_agent::workflow::AgentHandle;
 use l2d_agent::workflow::StateKind;
 use serde::{Deserialize, Serialize};
 
@@ -60,7 +60,12 @@ pub struct EvalArgs {
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
     /// Which rows, comma-separated.
-    #[arg(long, value_enum, value_delimiter = ',', default_value = "random,zero,pixels,vae")]
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "random,zero,pixels,vae"
+    )]
     pub models: Vec<Model>,
     /// Training episode cap of a learner's run [eval.max_train_episodes].
     #[arg(long, value_name = "N")]
@@ -169,10 +174,7 @@ struct Driven {
 /// Drive a started run without a console until it finishes: every event goes to `on_event`,
 /// which answers each [`Event::Idle`] with the next task (`None`: done) and ignores the
 /// rest. Errors and refusals are printed to stderr.
-fn drive(
-    handle: AgentHandle,
-    mut on_event: impl FnMut(&Event) -> Option<Task>,
-) -> Result<Driven> {
+fn drive(handle: AgentHandle, mut on_event: impl FnMut(&Event) -> Option<Task>) -> Result<Driven> {
     let mut failed = false;
     for event in handle.events.iter() {
         let next = on_event(&event);
@@ -216,7 +218,13 @@ fn progress(model: Model, seed: u64, t: &TestDrive) -> String {
 }
 
 /// Run one model on one seed in `dir` (which must not hold a run) and return its result.
-pub fn run_one(cfg: &Config, model: Model, seed: u64, dir: &Path, ecfg: &EvalConfig) -> Result<SeedResult> {
+pub fn run_one(
+    cfg: &Config,
+    model: Model,
+    seed: u64,
+    dir: &Path,
+    ecfg: &EvalConfig,
+) -> Result<SeedResult> {
     let started = Instant::now();
     let handle = crate::headless::start_in(cfg, dir, None, 0.0)?;
     let mut schedule = Schedule::new(ecfg.max_train_episodes, ecfg.test_every);
@@ -241,7 +249,11 @@ pub fn run_one(cfg: &Config, model: Model, seed: u64, dir: &Path, ecfg: &EvalCon
         _ => None,
     })?;
     if driven.failed {
-        bail!("{} seed {seed}: a task failed (see {})", model.name(), dir.display());
+        bail!(
+            "{} seed {seed}: a task failed (see {})",
+            model.name(),
+            dir.display()
+        );
     }
     let table = &driven.summary.table;
     let test_distance_m = f64::from(table.test.distance_m);
@@ -312,7 +324,9 @@ pub fn run(args: &EvalArgs, base: &Config) -> Result<()> {
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let seeds: Vec<u64> = (0..u64::from(args.seeds)).map(|i| args.first_seed + i).collect();
+    let seeds: Vec<u64> = (0..u64::from(args.seeds))
+        .map(|i| args.first_seed + i)
+        .collect();
     let mut models = args.models.clone();
     models.dedup();
     let total = seeds.len() * models.len();
@@ -329,7 +343,11 @@ pub fn run(args: &EvalArgs, base: &Config) -> Result<()> {
                     .with_context(|| format!("cannot read {}", done.display()))?;
                 let r: SeedResult = serde_json::from_str(&text)
                     .with_context(|| format!("{} is damaged", done.display()))?;
-                eprintln!("[{k}/{total}] {} seed {seed}: done before, read {}", model.name(), done.display());
+                eprintln!(
+                    "[{k}/{total}] {} seed {seed}: done before, read {}",
+                    model.name(),
+                    done.display()
+                );
                 r
             } else {
                 if dir.exists() {
@@ -338,7 +356,11 @@ pub fn run(args: &EvalArgs, base: &Config) -> Result<()> {
                         dir.display()
                     );
                 }
-                eprintln!("[{k}/{total}] {} seed {seed}: running in {}", model.name(), dir.display());
+                eprintln!(
+                    "[{k}/{total}] {} seed {seed}: running in {}",
+                    model.name(),
+                    dir.display()
+                );
                 let cfg = run_config(base, model, seed);
                 let r = run_one(&cfg, model, seed, &dir, &ecfg)?;
                 write_atomic(&done, (serde_json::to_string_pretty(&r)? + "\n").as_bytes())?;
@@ -371,6 +393,9 @@ pub fn run(args: &EvalArgs, base: &Config) -> Result<()> {
     };
     write_outputs(&table, &args.out)?;
     print!("{}", table.markdown());
+    for line in table.comparisons() {
+        eprintln!("l2d eval: {line}");
+    }
     eprintln!(
         "l2d eval: {total} runs ({:.0} s in this invocation, {:.0} s of runs in all); wrote {}, {}, {}",
         started.elapsed().as_secs_f64(),
@@ -407,7 +432,11 @@ fn result_line(model: Model, r: &SeedResult) -> String {
         (Some(e), Some(d), Some(t)) => format!(
             "trained {e} episodes, {d:.1} m, {}{}; ",
             table::minutes(Some(t)),
-            if r.solved == Some(true) { "" } else { " (cap reached, not solved)" }
+            if r.solved == Some(true) {
+                ""
+            } else {
+                " (cap reached, not solved)"
+            }
         ),
         _ => String::new(),
     };

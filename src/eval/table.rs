@@ -138,7 +138,9 @@ impl Row {
     pub fn new(model: Model, per_seed: Vec<SeedResult>) -> Row {
         let m = |f: &dyn Fn(&SeedResult) -> Option<f64>| -> Option<f64> {
             let vals: Vec<f64> = per_seed.iter().filter_map(f).collect();
-            (vals.len() == per_seed.len()).then(|| mean(vals.into_iter())).flatten()
+            (vals.len() == per_seed.len())
+                .then(|| mean(vals.into_iter()))
+                .flatten()
         };
         let test_distance_m = m(&|r| Some(r.test_distance_m)).unwrap_or(0.0);
         let test_disengagements = m(&|r| Some(f64::from(r.test_disengagements))).unwrap_or(0.0);
@@ -204,6 +206,35 @@ impl EvalTable {
     /// The row of a model.
     pub fn row(&self, model: Model) -> Option<&Row> {
         self.rows.iter().find(|r| r.model == model)
+    }
+
+    /// The paper's orderings in test metres per disengagement, one line each for the pairs
+    /// present: the zero policy against random, each learner against zero.
+    pub fn comparisons(&self) -> Vec<String> {
+        let pairs = [
+            (Model::Zero, Model::Random),
+            (Model::Pixels, Model::Zero),
+            (Model::Vae, Model::Zero),
+        ];
+        let show = |r: &Row| num(r.test_meters_per_disengagement, 1, " m");
+        pairs
+            .iter()
+            .filter_map(|&(a, b)| {
+                let (ra, rb) = (self.row(a)?, self.row(b)?);
+                Some(format!(
+                    "{} {} {} in test metres per disengagement ({} against {})",
+                    a.name(),
+                    if ra.score() > rb.score() {
+                        "beats"
+                    } else {
+                        "does not beat"
+                    },
+                    b.name(),
+                    show(ra),
+                    show(rb)
+                ))
+            })
+            .collect()
     }
 
     /// The table as Markdown: the paper's Table I with the means, then the per-seed values.
@@ -332,6 +363,10 @@ mod tests {
         assert!(
             md.contains("| Deep RL from VAE | 5.0 | 50.0 m | 60 s | - | 0.0 |"),
             "{md}"
+        );
+        assert_eq!(
+            t.comparisons(),
+            ["vae beats zero in test metres per disengagement (- against 25.0 m)"]
         );
         let back: EvalTable = serde_json::from_str(&serde_json::to_string(&t).unwrap()).unwrap();
         assert_eq!(back, t);

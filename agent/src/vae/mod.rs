@@ -34,6 +34,8 @@
 //! one road whose look the 5 random episodes cover; see the README for how well this
 //! transfers between the simulator's roads.
 
+pub mod policy;
+
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -45,9 +47,7 @@ use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
 use crate::batch;
-use crate::conv::{
-    Order, Spec, conv_stack, conv_transpose3x3s2_with, mirror_padding, out_dim,
-};
+use crate::conv::{Order, Spec, conv_stack, conv_transpose3x3s2_with, mirror_padding, out_dim};
 use crate::nets::{Init, ParamSpec, VarGroup, linear};
 use crate::optim::{Adam, AdamParams, AdamState};
 use crate::slots::SlotVec;
@@ -222,7 +222,10 @@ impl Vae {
         ensure!(cfg.latent > 0, "vae.latent must be at least 1");
         ensure!(cfg.batch_size > 0, "vae.batch_size must be at least 1");
         let (c, mut h, mut w) = chw;
-        ensure!(c > 0 && c <= CH, "the VAE reads 1 to {CH} channels, not {c}");
+        ensure!(
+            c > 0 && c <= CH,
+            "the VAE reads 1 to {CH} channels, not {c}"
+        );
         let mut sizes = vec![];
         for l in 0..LAYERS {
             ensure!(
@@ -689,7 +692,13 @@ mod tests {
         let mut vae = Vae::new(&small(), (3, h, w), 7).unwrap();
         let frame: Vec<u8> = (0..h * w).flat_map(|_| [200u8, 60, 30]).collect();
         let mut store = FrameStore::new(16, frame.len(), 2);
-        store.push((&frame, &[0.0, 0.0]), [0.0; 2], 1.0, (&frame, &[0.1, 0.0]), false);
+        store.push(
+            (&frame, &[0.0, 0.0]),
+            [0.0; 2],
+            1.0,
+            (&frame, &[0.1, 0.0]),
+            false,
+        );
         let err = |vae: &Vae| -> f32 {
             let r = vae.reconstruct_frames(&[&frame]).unwrap();
             r[0].iter()
@@ -702,7 +711,10 @@ mod tests {
         let rep = vae.train(&store, 150, &mut |_, _| true).unwrap();
         let after = err(&vae);
         assert_eq!(rep.steps, 150);
-        assert!(after < before / 10.0, "mean squared error {before} → {after}");
+        assert!(
+            after < before / 10.0,
+            "mean squared error {before} → {after}"
+        );
     }
 
     #[test]
@@ -712,7 +724,13 @@ mod tests {
         let frames: Vec<Vec<u8>> = (0..4u8).map(|k| vec![k * 50; 3 * h * w]).collect();
         let mut store = FrameStore::new(16, 3 * h * w, 2);
         for f in frames.windows(2) {
-            store.push((&f[0], &[0.0, 0.0]), [0.0; 2], 1.0, (&f[1], &[0.0, 0.0]), false);
+            store.push(
+                (&f[0], &[0.0, 0.0]),
+                [0.0; 2],
+                1.0,
+                (&f[1], &[0.0, 0.0]),
+                false,
+            );
         }
         assert_eq!(store.len(), 4, "a chain stores each frame once");
         vae.train(&store, 3, &mut |_, _| true).unwrap();
@@ -742,7 +760,15 @@ mod tests {
             a.reconstruct_frames(&[&f]).unwrap(),
             b.reconstruct_frames(&[&f]).unwrap()
         );
-        let mut c = Vae::new(&VaeConfig { latent: 5, ..small() }, (3, 32, 32), 2).unwrap();
+        let mut c = Vae::new(
+            &VaeConfig {
+                latent: 5,
+                ..small()
+            },
+            (3, 32, 32),
+            2,
+        )
+        .unwrap();
         let e = format!("{:#}", c.load_weights(&path).unwrap_err());
         assert!(e.contains("vae.mu.weight") && e.contains("shape"), "{e}");
         std::fs::remove_dir_all(&dir).ok();
