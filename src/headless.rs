@@ -2,7 +2,7 @@
 //! feeding it a task script (headless) or handing it to the console.
 
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicI32, Ordering};
@@ -97,6 +97,7 @@ fn start(
     let handle = workflow::spawn(AgentSetup {
         config: cfg.agent.clone(),
         learner: cfg.learner.clone(),
+        vae: cfg.vae.clone(),
         image: (cfg.camera.width, cfg.camera.height),
         seed: cfg.seed,
         config_json,
@@ -111,6 +112,17 @@ fn start(
         script,
     })?;
     Ok((handle, cfg))
+}
+
+/// Create the run folder `dir` for a new run of `cfg` and start it without a script (the
+/// caller sends the commands), flat out unless `run.realtime` says otherwise.
+pub fn start_in(cfg: &Config, dir: &Path) -> Result<AgentHandle> {
+    let args = RunArgs {
+        run_dir: Some(dir.to_path_buf()),
+        ..RunArgs::default()
+    };
+    let (handle, _) = start(Origin::New(Box::new(cfg.clone())), &args, None, None, 0.0)?;
+    Ok(handle)
 }
 
 /// Open the console on a run; it returns when the driver is done.

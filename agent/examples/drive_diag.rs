@@ -184,7 +184,7 @@ fn main() -> Result<()> {
         )?;
         print!("train {e:2} {} {}", st.line(), end.label());
         if policy.end_training_episode() {
-            let r = policy.optimise(&mut |_| true)?.expect("learned");
+            let r = policy.optimise(&mut |_| true)?.ddpg.expect("learned");
             print!(
                 "  | critic {:.5} q {:.3} td {:.4} actor {:.3} pre-tanh {:.2}",
                 r.critic_loss,

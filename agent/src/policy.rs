@@ -2,6 +2,7 @@
 //! baselines, the zero policy (straight ahead at a constant speed) and the random policy
 //! (exploration noise alone). A policy maps an [`Observation`] to an [`Action`] and, for
 //! exact undo, can be snapshotted and restored.
+//! DDPG on a VAE's latent (`agent.state = "vae"`) is [`VaePolicy`], in [`crate::vae`].
 
 use anyhow::Result;
 use l2d_vehicle::{Action, Observation};
@@ -10,6 +11,8 @@ use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
 use crate::noise::OuNoise;
+use crate::vae::policy::{VaePolicy, VaePolicySnapshot};
+use crate::vae::{Vae, VaeReport};
 use crate::{Learner, LearnerConfig, LearnerSnapshot, Obs, ObsSpec, OptimiseReport, OptimiseStep};
 
 /// Which policy drives.
@@ -137,14 +140,25 @@ impl LearnedPolicy {
     }
 }
 
+/// What the optimisation after a training episode did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PolicyReport {
+    /// DDPG's optimisation, if it ran.
+    pub ddpg: Option<OptimiseReport>,
+    /// The VAE's training round, if one ran.
+    pub vae: Option<VaeReport>,
+}
+
 /// A policy of any kind, with the state an undo restores.
 pub enum Policy {
     /// Steering 0 at a constant speed.
     Zero(ZeroPolicy),
     /// Noise alone.
     Random(RandomPolicy),
-    /// DDPG.
+    /// DDPG from pixels.
     Learned(Box<LearnedPolicy>),
+    /// DDPG on a VAE's latent.
+    Vae(Box<VaePolicy>),
 }
 
 /// An exact copy of a policy's state; serialisable, for checkpoints (its parts must stay
@@ -157,6 +171,8 @@ pub enum PolicySnapshot {
     Random(RandomPolicy),
     /// Everything the learner is.
     Learned(Box<LearnerSnapshot>),
+    /// The VAE (weights, Adam, generator, its frames) and the latent learner.
+    Vae(Box<VaePolicySnapshot>),
 }
 
 impl Policy {
@@ -166,6 +182,7 @@ impl Policy {
             Policy::Zero(_) => {}
             Policy::Random(p) => p.begin_episode(),
             Policy::Learned(p) => p.learner.begin_episode(),
+            Policy::Vae(p) => p.begin_episode(),
         }
     }
 
@@ -181,10 +198,11 @@ impl Policy {
                     .act(&Obs::with_image(&obs.image, &scalars), explore)?;
                 scale.to_action(&a)
             }
+            Policy::Vae(p) => scale.to_action(&p.act(obs, explore, scale)?),
         })
     }
 
-    /// Store a training transition (the learned policy only): `applied` is the action the
+    /// Store a training transition (the learning policies only): `applied` is the action the
     /// vehicle actually applied; `done` marks a terminal transition.
     pub fn remember(
         &mut self,
@@ -195,15 +213,21 @@ impl Policy {
         done: bool,
         scale: &ActionScale,
     ) -> Result<()> {
-        if let Policy::Learned(p) = self {
-            let (s, s2) = (scale.scalars(obs), scale.scalars(next));
-            p.learner.remember(
-                &Obs::with_image(&obs.image, &s),
-                &scale.normalise(applied),
-                reward,
-                &Obs::with_image(&next.image, &s2),
-                done,
-            )?;
+        match self {
+            Policy::Learned(p) => {
+                let (s, s2) = (scale.scalars(obs), scale.scalars(next));
+                p.learner.remember(
+                    &Obs::with_image(&obs.image, &s),
+                    &scale.normalise(applied),
+                    reward,
+                    &Obs::with_image(&next.image, &s2),
+                    done,
+                )?;
+            }
+            Policy::Vae(p) => {
+                p.remember(obs, scale.normalise(applied), reward, next, done, scale)?
+            }
+            Policy::Zero(_) | Policy::Random(_) => {}
         }
         Ok(())
     }
@@ -215,19 +239,25 @@ impl Policy {
                 p.learner.end_training_episode();
                 !p.learner.exploring()
             }
+            Policy::Vae(p) => p.end_training_episode(),
             _ => false,
         }
     }
 
-    /// Optimise the learned policy (250 steps by default), reporting each step to
-    /// `progress`, which returns false to stop early.
+    /// Optimise after a training episode: DDPG (250 steps by default), and for the VAE state
+    /// first the VAE's round while it still learns; each step is reported to `progress`,
+    /// which returns false to stop early.
     pub fn optimise(
         &mut self,
         progress: &mut dyn FnMut(&OptimiseStep) -> bool,
-    ) -> Result<Option<OptimiseReport>> {
+    ) -> Result<PolicyReport> {
         match self {
-            Policy::Learned(p) => Ok(Some(p.learner.optimise(progress)?)),
-            _ => Ok(None),
+            Policy::Learned(p) => Ok(PolicyReport {
+                ddpg: Some(p.learner.optimise(progress)?),
+                vae: None,
+            }),
+            Policy::Vae(p) => p.optimise(progress),
+            _ => Ok(PolicyReport::default()),
         }
     }
 
@@ -237,6 +267,7 @@ impl Policy {
             Policy::Zero(_) => 0.0,
             Policy::Random(_) => 1.0,
             Policy::Learned(p) => p.learner.noise_scale(),
+            Policy::Vae(p) => p.learner().noise_scale(),
         }
     }
 
@@ -244,14 +275,24 @@ impl Policy {
     pub fn exploring(&self) -> bool {
         match self {
             Policy::Learned(p) => p.learner.exploring(),
+            Policy::Vae(p) => p.learner().exploring(),
             _ => true,
         }
     }
 
-    /// The learner, for the learned policy.
+    /// The DDPG learner, for the learning policies.
     pub fn learner(&self) -> Option<&Learner> {
         match self {
             Policy::Learned(p) => Some(&p.learner),
+            Policy::Vae(p) => Some(p.learner()),
+            _ => None,
+        }
+    }
+
+    /// The VAE, for the VAE state.
+    pub fn vae(&self) -> Option<&Vae> {
+        match self {
+            Policy::Vae(p) => Some(p.vae()),
             _ => None,
         }
     }
@@ -262,6 +303,7 @@ impl Policy {
             Policy::Zero(_) => PolicySnapshot::Zero,
             Policy::Random(p) => PolicySnapshot::Random(p.clone()),
             Policy::Learned(p) => PolicySnapshot::Learned(Box::new(p.learner.snapshot()?)),
+            Policy::Vae(p) => PolicySnapshot::Vae(Box::new(p.snapshot()?)),
         })
     }
 
@@ -271,6 +313,7 @@ impl Policy {
             (Policy::Zero(_), PolicySnapshot::Zero) => {}
             (Policy::Random(p), PolicySnapshot::Random(r)) => *p = r.clone(),
             (Policy::Learned(p), PolicySnapshot::Learned(l)) => p.learner.restore(l)?,
+            (Policy::Vae(p), PolicySnapshot::Vae(v)) => p.restore(v)?,
             _ => anyhow::bail!("a snapshot of another policy kind cannot be restored"),
         }
         Ok(())

@@ -44,10 +44,15 @@ use crate::messages::{
     Command, EpisodeTask, Event, OptimiseProgress, RunInfo, Status, Task, Telemetry,
 };
 use crate::policy::{
-    ActionScale, LearnedPolicy, Policy, PolicyKind, PolicySnapshot, RandomPolicy, ZeroPolicy,
+    ActionScale, LearnedPolicy, Policy, PolicyKind, PolicyReport, PolicySnapshot, RandomPolicy,
+    ZeroPolicy,
 };
 use crate::runfolder::RunFolder;
 use crate::summary::{EpisodeRecord, Summary, Table};
+use crate::vae::{VaeConfig, policy::VaePolicy};
+
+/// The file name of the VAE's weights in the checkpoint folder (`l2d vae show` reads it).
+pub const VAE_WEIGHTS_FILE: &str = "vae.safetensors";
 
 /// The state representation the learner sees.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -106,6 +111,8 @@ pub struct AgentSetup {
     pub config: AgentConfig,
     /// The learner's settings (the random policy uses its noise settings).
     pub learner: LearnerConfig,
+    /// The VAE's settings (`config.state = vae`).
+    pub vae: VaeConfig,
     /// The camera frame's width and height (the model's input).
     pub image: (usize, usize),
     /// The run's seed.
@@ -296,9 +303,14 @@ impl Agent {
                 speed_kmh: s.config.zero_speed_kmh,
             }),
             PolicyKind::Random => Policy::Random(RandomPolicy::new(&s.learner, s.seed)),
-            PolicyKind::Learned => Policy::Learned(Box::new(LearnedPolicy::new(
-                &s.learner, s.image.0, s.image.1, s.seed,
-            )?)),
+            PolicyKind::Learned => match s.config.state {
+                StateKind::Pixels => Policy::Learned(Box::new(LearnedPolicy::new(
+                    &s.learner, s.image.0, s.image.1, s.seed,
+                )?)),
+                StateKind::Vae => Policy::Vae(Box::new(VaePolicy::new(
+                    &s.learner, &s.vae, s.image.0, s.image.1, s.seed,
+                )?)),
+            },
         };
         let mut agent = Agent {
             learner_config: s.learner,
@@ -429,6 +441,22 @@ impl Agent {
             .and_then(|()| std::fs::read(&tmp).with_context(|| format!("{}", tmp.display())));
         std::fs::remove_file(&tmp).ok();
         Ok(Some(bytes?))
+    }
+
+    /// `checkpoint/vae.safetensors`, the VAE's weights for `l2d vae show` (derived: the
+    /// checkpoint's state holds the VAE too); nothing without a VAE.
+    fn write_vae_weights(&self) -> Result<()> {
+        let Some(vae) = self.policy.vae() else {
+            return Ok(());
+        };
+        let dir = self.run.checkpoint_dir();
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        let tmp = dir.join(".vae.safetensors.tmp");
+        vae.save_weights(&tmp)?;
+        let bytes = std::fs::read(&tmp).with_context(|| format!("{}", tmp.display()));
+        std::fs::remove_file(&tmp).ok();
+        crate::runfolder::write_atomic(&dir.join(VAE_WEIGHTS_FILE), &bytes?)
     }
 
     /// Write a checkpoint of the state as it is now.
@@ -632,7 +660,8 @@ impl Agent {
             .and_then(|()| {
                 crate::pause::point("event");
                 self.save()
-            });
+            })
+            .and_then(|generation| self.write_vae_weights().map(|()| generation));
         match saved {
             Ok(generation) => {
                 tracing::info!("{} saved: checkpoint generation {generation}", task.name());
@@ -699,9 +728,13 @@ impl Agent {
         self.emit(Event::EpisodeEnded(record.clone()));
         if self.policy.end_training_episode() {
             let started = Instant::now();
-            if let Some(report) = self.optimise()? {
-                record.critic_loss = Some(report.critic_loss);
-                record.actor_loss = report.actor_loss;
+            let report = self.optimise()?;
+            if let Some(r) = &report.ddpg {
+                record.critic_loss = Some(r.critic_loss);
+                record.actor_loss = r.actor_loss;
+            }
+            record.vae_loss = report.vae.map(|v| v.loss);
+            if report.ddpg.is_some() || report.vae.is_some() {
                 record.optimise_s = Some(started.elapsed().as_secs_f32());
             }
         }
@@ -711,7 +744,7 @@ impl Agent {
 
     /// Optimise after a training episode, reporting progress and answering commands (a quit
     /// lets the optimisation finish first, so the task completes).
-    fn optimise(&mut self) -> Result<Option<crate::OptimiseReport>> {
+    fn optimise(&mut self) -> Result<PolicyReport> {
         let started = Instant::now();
         let mut last_event: Option<Instant> = None;
         let every = Duration::from_millis(50);
@@ -760,7 +793,7 @@ impl Agent {
             }
             true
         })?;
-        if let Some(r) = &report {
+        if let Some(r) = &report.ddpg {
             tracing::info!(
                 "optimised {} steps in {:.1} s: critic {:.4}, actor {:?}, |pre-tanh| {:?}",
                 r.steps,
@@ -892,6 +925,7 @@ impl Agent {
             exploring: false,
             critic_loss: None,
             actor_loss: None,
+            vae_loss: None,
             optimise_s: None,
             undone: false,
         };
