@@ -25,6 +25,9 @@
 #   now (the defaults: the above + `layer_norm` + `augment_pad` 4):
 #                              seed 1: 64.0 m, 8 disengagements over 250 m (31 m each)
 #                              seed 2: 103.0 m, 3 disengagements over 250 m (83 m each)
+# This script end to end (`benches/learning.sh 1 2 3`, the same defaults, load ~4), i.e. the
+# real `l2d run` path, does NOT reproduce the drive_diag figures: first segments 11.9, 9.0,
+# 10.5 m; 25, 27, 27 disengagements (10.0, 9.3, 9.3 m each) — no better than zero.
 # The goal (4 of 5 seeds without disengagement) is not met.
 set -euo pipefail
 cd "$(dirname "$0")/.."
