@@ -3,19 +3,9 @@
 //! second invocation, and the VAE picture of a VAE run.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-fn l2d(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_l2d"))
-        .args(args)
-        .output()
-        .expect("run l2d");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+mod common;
+use common::l2d;
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("l2d-eval-cli-{}-{name}", std::process::id()));
