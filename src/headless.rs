@@ -143,11 +143,7 @@ pub fn console(origin: Origin, args: &RunArgs) -> Result<ExitCode> {
         }
         l2d_ui::ConsoleExit::Finished(_) | l2d_ui::ConsoleExit::Disconnected => {}
     }
-    let summary = handle
-        .thread
-        .join()
-        .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?
-        .context("the run failed")?;
+    let summary = workflow::join(handle.thread)?;
     eprintln!("{}", done_line(&summary));
     Ok(ExitCode::SUCCESS)
 }
@@ -260,11 +256,7 @@ pub fn run(origin: Origin, tasks: Vec<Task>, args: &RunArgs) -> Result<ExitCode>
             _ => {}
         }
     }
-    let result = handle
-        .thread
-        .join()
-        .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?;
-    let summary = result.context("the run failed")?;
+    let summary = workflow::join(handle.thread)?;
     eprintln!("{}", done_line(&summary));
     let sig = caught.load(Ordering::SeqCst);
     if sig != 0 {

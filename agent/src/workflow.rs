@@ -227,6 +227,14 @@ pub struct AgentHandle {
     pub thread: JoinHandle<Result<Summary>>,
 }
 
+/// Wait for the agent thread to end: the run's final summary, or why it failed.
+pub fn join(thread: JoinHandle<Result<Summary>>) -> Result<Summary> {
+    thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?
+        .context("the run failed")
+}
+
 /// Start the agent thread.
 pub fn spawn(setup: AgentSetup) -> Result<AgentHandle> {
     let (cmd_tx, cmd_rx) = mpsc::channel();

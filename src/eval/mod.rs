@@ -193,11 +193,7 @@ fn drive(handle: AgentHandle, mut on_event: impl FnMut(&Event) -> Option<Task>) 
             _ => {}
         }
     }
-    let result = handle
-        .thread
-        .join()
-        .map_err(|_| anyhow::anyhow!("the agent thread panicked"))?;
-    let summary = result.context("the run failed")?;
+    let summary = l2d_agent::workflow::join(handle.thread)?;
     Ok(Driven { summary, failed })
 }
 
