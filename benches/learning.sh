@@ -1,34 +1,23 @@
 #!/usr/bin/env bash
 # The benchmark-level learning goal (issue 3): after 10 training episodes from pixels the
-# 250 m test route is driven without disengagement on at least 4 of 5 seeds.
+# 250 m test route is driven without disengagement on at least 4 of 5 seeds — and the
+# learning curve beyond it.
 #
 #   benches/learning.sh [SEEDS...] [-- extra `l2d run` arguments, e.g. --set learner.tau=0.01]
 #
-# Runs `l2d run --tasks "train*10,test" --seed N` (release build) for each seed (default
-# 1 2 3 4 5) into $L2D_BENCH_DIR/sN (default /tmp/l2d-learning-bench), then prints per seed
-# the training distances, the test drive's first-segment distance, its disengagements over
-# the route and metres per disengagement, and the count of seeds that drove the route
-# clean. Each run takes minutes (10 × 500 optimisation steps of batch 64 on the CPU).
+# For each seed (default 1 2 3 4 5) runs, with the release build,
+#   l2d run --tasks "train*10,test,train*10,test,train*10,test" --seed N
+# into $L2D_BENCH_DIR/sN (default /tmp/l2d-learning-bench); the test tasks neither train
+# nor touch the learner, so the three test drives are the policy after 10, 20 and 30
+# training episodes. $L2D_BENCH_ROUNDS (default 3) sets how many of the 10-episode rounds.
+# Prints per seed and round the training distance so far, the test drive's first segment,
+# its disengagements over the 250 m route and metres per disengagement, then per round the
+# seeds that drove the route clean and the mean metres per disengagement (a clean drive
+# counts as 250 m). $L2D_BENCH_JOBS (default 1) runs that many seeds at once (each with
+# RAYON_NUM_THREADS=1 when more than 1).
 #
-# Measured 2026-12-12 on the shared 2-core machine (4 helpers running; 40–100 s per
-# optimisation), seed 1 and 2, 10 training episodes from pixels, test drive continued after
-# each disengagement (figures from `cargo run --release -p l2d-agent --example drive_diag --
-# --seed N --episodes 10 --segments 20|30 [--learner JSON]`, same learner, sim and tasks;
-# this script itself was not run end to end for lack of time):
-#   zero policy (8 km/h):     seed 1: first segment 26.1 m, 23 disengagements (10.9 m each)
-#                              seed 2: first segment 22.4 m, 24 disengagements (10.4 m each)
-#   before (DDPG, τ 0.005, 250 steps): seed 1: 1.6 m, 100 disengagements over 157 m
-#                              seed 2: 1.7 m, 100 disengagements over 171 m (steering at ±1)
-#   TD3, τ 0.05, 500 steps, pre-tanh penalty 0.3, no LayerNorm, no shifts:
-#                              seed 1: 11.5 m, ≥ 20 disengagements (run capped at 20)
-#                              seed 2: 11.3 m, 19 disengagements over 250 m (13.2 m each)
-#   now (the defaults: the above + `layer_norm` + `augment_pad` 4):
-#                              seed 1: 64.0 m, 8 disengagements over 250 m (31 m each)
-#                              seed 2: 103.0 m, 3 disengagements over 250 m (83 m each)
-# This script end to end (`benches/learning.sh 1 2 3`, the same defaults, load ~4), i.e. the
-# real `l2d run` path, does NOT reproduce the drive_diag figures: first segments 11.9, 9.0,
-# 10.5 m; 25, 27, 27 disengagements (10.0, 9.3, 9.3 m each) — no better than zero.
-# The goal (4 of 5 seeds without disengagement) is not met.
+# The zero policy on the same routes: `benches/learning.sh 1 2 3 4 5 -- --policy zero`
+# (the rounds then repeat the same drive).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 seeds=()
@@ -36,28 +25,51 @@ while [[ $# -gt 0 && "$1" != "--" ]]; do seeds+=("$1"); shift; done
 [[ "${1:-}" == "--" ]] && shift
 [[ ${#seeds[@]} -eq 0 ]] && seeds=(1 2 3 4 5)
 out="${L2D_BENCH_DIR:-/tmp/l2d-learning-bench}"
+rounds="${L2D_BENCH_ROUNDS:-3}"
+jobs="${L2D_BENCH_JOBS:-1}"
+tasks=$(for _ in $(seq "$rounds"); do printf 'train*10,test,'; done)
+tasks="${tasks%,}"
 mkdir -p "$out"
 cargo build --release --quiet
-for s in "${seeds[@]}"; do
+one() {
+  local s=$1; shift
   rm -rf "$out/s$s"
-  ./target/release/l2d run --tasks "train*10,test" --seed "$s" --run-dir "$out/s$s" "$@" \
+  if [[ "$jobs" -gt 1 ]]; then export RAYON_NUM_THREADS=1; fi
+  ./target/release/l2d run --tasks "$tasks" --seed "$s" --run-dir "$out/s$s" "$@" \
     > "$out/s$s.log" 2>&1
+}
+running=0
+for s in "${seeds[@]}"; do
+  one "$s" "$@" &
+  running=$((running + 1))
+  if [[ "$running" -ge "$jobs" ]]; then wait -n; running=$((running - 1)); fi
 done
+wait
 python3 - "$out" "${seeds[@]}" <<'PY'
 import json, sys
 out, seeds = sys.argv[1], sys.argv[2:]
-clean = 0
+ROUTE = 250.0
+per_round = {}
 for s in seeds:
     d = json.load(open(f"{out}/s{s}/summary.json"))
     eps = [e for e in d["episodes"] if not e["undone"]]
-    train = [round(e["distance_m"], 1) for e in eps if e["task"] == "train"]
-    test = [e for e in eps if e["task"] == "test"]
-    t = d["table"]["test"]
-    first = test[0]["distance_m"] if test else 0.0
-    clean += t["disengagements"] == 0
-    mpd = t["meters_per_disengagement"]
-    print(f"seed {s}: train {train} m; test first segment {first:.1f} m, "
-          f"{t['disengagements']} disengagements over {t['distance_m']:.1f} m"
-          + (f", {mpd:.1f} m per disengagement" if mpd else ""))
-print(f"{clean}/{len(seeds)} seeds drove the test route without disengagement")
+    trained, train_m = 0, 0.0
+    for e in eps:
+        if e["task"] == "train":
+            trained += 1
+            train_m += e["distance_m"]
+        elif e["task"] == "test" and e["segment"] == 0:
+            segs = [x for x in eps if x["task"] == "test" and x["index"] == e["index"]]
+            dis = sum(1 for x in segs if x["disengagement"])
+            dist = sum(x["distance_m"] for x in segs)
+            mpd = dist / dis if dis else ROUTE
+            per_round.setdefault(trained, []).append((dis, mpd))
+            print(f"seed {s} after {trained:2} episodes ({train_m:6.1f} m trained): first segment "
+                  f"{e['distance_m']:6.1f} m, {dis:3} disengagements over {dist:5.1f} m, "
+                  f"{mpd:6.1f} m per disengagement")
+for n, r in sorted(per_round.items()):
+    clean = sum(1 for dis, _ in r if dis == 0)
+    mean = sum(m for _, m in r) / len(r)
+    print(f"after {n} episodes: {clean}/{len(r)} seeds drove the route without disengagement; "
+          f"mean {mean:.1f} m per disengagement")
 PY

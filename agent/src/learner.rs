@@ -164,6 +164,12 @@ pub struct LearnerConfig {
     /// pixels (replicating the border) and crop back at random (DrQ: 4; 0 = off, the paper;
     /// default 4, measured together with `layer_norm`, see there).
     pub augment_pad: usize,
+    /// Shift horizontally too (DrQ shifts both ways; default off: vertical only). Why: for
+    /// lane keeping a horizontal shift is what a change of heading looks like, so it
+    /// corrupts the very signal the policy needs. Measured by fitting the paper's encoder to
+    /// the true heading error on 750 frames of random driving and scoring it on 1,000 frames
+    /// of other roads (R²): 0.15–0.45 with shifts both ways, 0.70 vertical only, 0.49 none.
+    pub augment_horizontal: bool,
     /// TD3 (Fujimoto et al.): two critics with the clipped double-Q target and target
     /// policy smoothing (off in the paper; on by default). Why: with DDPG's single critic
     /// the critic was nearly linear in steering with a slope of one sign for every state,
@@ -220,6 +226,7 @@ impl Default for LearnerConfig {
             final_init: 3e-3,
             layer_norm: true,
             augment_pad: 4,
+            augment_horizontal: false,
             td3: true,
             target_noise: 0.2,
             target_noise_clip: 0.5,
@@ -824,8 +831,13 @@ impl Learner {
         let (img, next_img) = match self.spec.image {
             Some(chw) => {
                 let pad = self.cfg.augment_pad;
-                let sh0 = batch::random_shifts(n, pad, &mut self.rng_aug);
-                let sh1 = batch::random_shifts(n, pad, &mut self.rng_aug);
+                let mut sh0 = batch::random_shifts(n, pad, &mut self.rng_aug);
+                let mut sh1 = batch::random_shifts(n, pad, &mut self.rng_aug);
+                if !self.cfg.augment_horizontal {
+                    for s in sh0.iter_mut().chain(&mut sh1) {
+                        s.1 = pad;
+                    }
+                }
                 let f0: Vec<&[u8]> = sampled.slots.iter().map(|&s| r.frame(s)).collect();
                 let f1: Vec<&[u8]> = next.iter().map(|&s| r.frame(s)).collect();
                 (

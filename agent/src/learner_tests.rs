@@ -483,3 +483,40 @@ fn a_serialised_snapshot_restored_into_a_new_learner_continues_identically() {
     let mut c = Learner::new(&LearnerConfig { hidden: 4, ..cfg }, image_spec(), 0).unwrap();
     assert!(c.restore(&back).is_err());
 }
+
+/// The shifts are vertical only unless `augment_horizontal`: ToyRoad's frames are vertical
+/// bars, which a vertical shift leaves unchanged and a horizontal one moves.
+#[test]
+fn image_shifts_are_vertical_unless_horizontal_is_asked_for() {
+    for horizontal in [false, true] {
+        let cfg = LearnerConfig {
+            augment_pad: 4,
+            augment_horizontal: horizontal,
+            ..small_cfg()
+        };
+        let mut l = Learner::new(&cfg, image_spec(), 3).unwrap();
+        train_task(&mut l, 0.0);
+        let b = l.make_batch().unwrap();
+        let img = b.img.unwrap();
+        let unshifted: Vec<Vec<u8>> = b
+            .slots
+            .iter()
+            .map(|&s| l.replay.frame(s).to_vec())
+            .collect();
+        let refs: Vec<&[u8]> = unshifted.iter().map(|f| &f[..]).collect();
+        let plain = batch::images(&refs, CHW, 0, &[]).unwrap();
+        let moved = (img - plain)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        if horizontal {
+            assert!(moved > 0.5, "horizontal shifts should move the bars");
+        } else {
+            assert_eq!(moved, 0.0, "vertical shifts must leave vertical bars alone");
+        }
+    }
+}
