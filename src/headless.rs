@@ -234,9 +234,15 @@ pub fn run(origin: Origin, tasks: Vec<Task>, args: &RunArgs) -> Result<ExitCode>
                 if let Some(b) = bar.take() {
                     b.finish_and_clear();
                 }
+                // A VAE round without DDPG steps after it has no critic or actor loss.
+                let losses = if p.critic_loss.is_nan() {
+                    "the VAE only".to_string()
+                } else {
+                    format!("critic {:.4}, actor {:.4}", p.critic_loss, p.actor_loss)
+                };
                 eprintln!(
-                    "  optimised {} steps in {:.1} s, critic {:.4}, actor {:.4}",
-                    p.total, p.elapsed_s, p.critic_loss, p.actor_loss
+                    "  optimised {} steps in {:.1} s, {losses}",
+                    p.total, p.elapsed_s
                 );
             }
             Event::Optimising(p) if tty => {

@@ -2,16 +2,10 @@
 //! whole table takes seconds: the table's files and shape, the skip of finished runs on a
 //! second invocation, and the VAE picture of a VAE run.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 mod common;
-use common::l2d;
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("l2d-eval-cli-{}-{name}", std::process::id()));
-    std::fs::remove_dir_all(&dir).ok();
-    dir
-}
+use common::{l2d, scratch};
 
 /// Tiny settings: a 30 m route, short episodes, a handful of optimisation steps, a VAE
 /// trained on one exploration episode.

@@ -8,8 +8,8 @@
 //! camera frame: the same DDPG, replay, noise, termination and reward as from pixels, at a
 //! cost that fits CI (about 10 s; the dev profile builds l2d-agent, l2d-vehicle and every
 //! dependency at opt-level 3). It catches what breaks learning in the learner, the
-//! done/terminal handling or the simulator's reward; learning from pixels is measured by
-//! `benches/learning.sh`.
+//! done/terminal handling or the simulator's reward; learning from pixels is checked by the
+//! root crate's `tests/learning_pixels.rs` and measured by `benches/learning.sh`.
 //!
 //! `cargo test -p l2d-agent --test learning`
 

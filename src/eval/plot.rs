@@ -156,22 +156,44 @@ pub fn draw(series: &[Series], y_max: f64, title: &str, x_label: &str) -> Image 
             c.rect(px(p.0) as i64 - 3, py(p.1) as i64 - 3, 7, 7, s.rgb);
         }
     }
-    // legend, bottom right inside the plot
-    let lx = (LEFT as f64 + pw) as i64
-        - 12
-        - series
+    // legend: inside the plot, in the corner that hides the fewest points
+    let (lw, lh) = (
+        series
             .iter()
             .map(|s| text_width(&s.label, 2) + 30)
             .max()
-            .unwrap_or(0);
-    let mut ly = (TOP as f64 + ph) as i64 - 12 - 22 * series.len() as i64;
-    c.rect(
-        lx - 8,
-        ly - 8,
-        (LEFT as f64 + pw) as i64 - lx,
+            .unwrap_or(0)
+            + 12,
         22 * series.len() as i64 + 10,
-        [255, 255, 255],
     );
+    let (left, right) = (LEFT as i64 + 12, (LEFT as f64 + pw) as i64 - 12 - lw);
+    let (top, bottom) = (TOP as i64 + 12, (TOP as f64 + ph) as i64 - 12 - lh);
+    // points along every curve segment (its ends and 9 between)
+    let along: Vec<(i64, i64)> = series
+        .iter()
+        .flat_map(|s| s.points.windows(2))
+        .flat_map(|w| {
+            (0..=10).map(move |k| {
+                let t = f64::from(k) / 10.0;
+                let (x, y) = (
+                    w[0].0 + t * (w[1].0 - w[0].0),
+                    w[0].1 + t * (w[1].1 - w[0].1),
+                );
+                (px(x) as i64, py(y) as i64)
+            })
+        })
+        .collect();
+    let hidden = |(x0, y0): (i64, i64)| {
+        along
+            .iter()
+            .filter(|&&(x, y)| (x0 - 8..=x0 + lw).contains(&x) && (y0 - 8..=y0 + lh).contains(&y))
+            .count()
+    };
+    let (lx, mut ly) = [(right, bottom), (right, top), (left, top), (left, bottom)]
+        .into_iter()
+        .min_by_key(|&corner| hidden(corner))
+        .expect("four corners");
+    c.rect(lx - 8, ly - 8, lw, lh, [255, 255, 255]);
     for s in series {
         c.rect(lx, ly + 4, 20, 6, s.rgb);
         c.text(lx + 28, ly, 2, &s.label, ink);

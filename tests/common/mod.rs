@@ -14,3 +14,12 @@ pub fn l2d(args: &[&str]) -> (i32, String, String) {
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
 }
+
+/// A fresh path `<temp>/l2d-test-<pid>-<name>` for a test's run folder (removed if a
+/// previous run left it; not created).
+#[allow(dead_code)] // not every test file uses it
+pub fn scratch(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("l2d-test-{}-{name}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    dir
+}

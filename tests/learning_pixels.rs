@@ -1,0 +1,48 @@
+//! Learning from pixels through the product's own path: `l2d run` with the default config
+//! (DDPG with TD3's critics on the camera frames through the paper's conv encoder) trains for
+//! 30 episodes on seed 1, then drives the 250 m test route; it must average more than twice
+//! the zero policy's metres per disengagement on the same route (measured: 83.3 m vs 10.9 m).
+//!
+//! About 90 s on the development machine's 2 cores, so it runs in CI, but only in the
+//! default-features invocation of `.ci/run` (the `camera` feature changes nothing here).
+//! After only 10 episodes the pixel learner is not yet better than the zero policy; see
+//! `benches/learning.sh` and the README. `cargo test -p l2d-agent --test learning` checks
+//! the same learner on the true lane pose in seconds.
+
+mod common;
+use common::{l2d, scratch};
+
+/// Metres per disengagement of the run's test drive, from its summary.json.
+fn meters_per_disengagement(dir: &std::path::Path) -> f64 {
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let t = &s["table"]["test"];
+    match t["meters_per_disengagement"].as_f64() {
+        Some(m) => m,
+        None => t["distance_m"].as_f64().unwrap(), // no disengagement: the whole route
+    }
+}
+
+fn run(dir: &std::path::Path, extra: &[&str]) -> f64 {
+    let d = dir.to_str().unwrap();
+    let mut args = vec!["run", "--seed", "1", "--run-dir", d];
+    args.extend_from_slice(extra);
+    let (code, _, err) = l2d(&args);
+    assert_eq!(code, 0, "l2d run failed: {err}");
+    meters_per_disengagement(dir)
+}
+
+#[test]
+#[cfg_attr(feature = "camera", ignore = "run by the default-features invocation")]
+fn thirty_episodes_from_pixels_beat_the_zero_policy() {
+    let zero = run(
+        &scratch("pixels-zero"),
+        &["--policy", "zero", "--tasks", "test"],
+    );
+    let learned = run(&scratch("pixels-learned"), &["--tasks", "train*30,test"]);
+    assert!(
+        learned > 2.0 * zero,
+        "after 30 training episodes from pixels: {learned:.1} m per disengagement; the zero \
+         policy: {zero:.1} m"
+    );
+}
