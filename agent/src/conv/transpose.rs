@@ -180,11 +180,34 @@ impl CustomOp3 for ConvTOp {
             grad.clone()
         };
         let db = if need_db {
-            let dims = match self.output {
-                Order::Nchw => vec![0, 2, 3],
-                Order::Nhwc => vec![0, 1, 2],
+            // One pass on the host: candle's sum over the non-last dims walks the tensor with
+            // strides and took 46% of a VAE step (perf, `vae_fit`).
+            let g = grad.contiguous()?;
+            let d = g.dims4()?;
+            let d = [d.0, d.1, d.2, d.3];
+            let v = g.flatten_all()?.to_vec1::<f32>()?;
+            let db = match self.output {
+                Order::Nchw => {
+                    let (c, hw) = (d[1], d[2] * d[3]);
+                    let mut db = vec![0f32; c];
+                    for (k, plane) in v.chunks_exact(hw).enumerate() {
+                        db[k % c] += plane.iter().sum::<f32>();
+                    }
+                    db
+                }
+                Order::Nhwc => {
+                    let c = d[3];
+                    let mut db = vec![0f32; c];
+                    for px in v.chunks_exact(c) {
+                        for (b, &x) in db.iter_mut().zip(px) {
+                            *b += x;
+                        }
+                    }
+                    db
+                }
             };
-            Some(grad.sum(dims)?)
+            let c = db.len();
+            Some(Tensor::from_vec(db, c, grad.device())?)
         } else {
             None
         };

@@ -16,11 +16,13 @@
 //! # Loss (Kingma & Welling; the paper: "a KL loss and a L2 reconstruction loss")
 //! Per frame, `L = Σ_pixels (x̂ − x)² + β · KL(N(μ, σ²) ‖ N(0, I))` with
 //! `KL = −½ Σ_latent (1 + log σ² − μ² − σ²)`, averaged over the batch; `x` in [0, 1], all
-//! 3·h·w values summed (12,288 at 64×64). With β = 1 ([`VaeConfig::kl_weight`]) this is
-//! the negative ELBO of a Gaussian decoder of variance ½ up to a constant: the summed L2
-//! dominates, so the latent keeps what matters for the pixels (the road's edges and
-//! markings, the bend), while the KL keeps the code compact and centred. The sample is the
-//! reparameterised `z = μ + σ ⊙ ε`, `ε ~ N(0, I)` from the VAE's own seeded generator.
+//! 3·h·w values summed (12,288 at 64×64). With β = 1 this is the negative ELBO of a
+//! Gaussian decoder of variance ½ up to a constant; the default β ([`VaeConfig::kl_weight`])
+//! is 0.1, which lets the latent keep more of the pixels (the road edge, the bend) — with
+//! β = 1 and few steps the decoder gave the same mean road for every frame — while the KL
+//! still keeps the code compact and centred. The sample is the reparameterised
+//! `z = μ + σ ⊙ ε`, `ε ~ N(0, I)` from the VAE's own seeded generator. The reconstruction
+//! term is one fused op over the decoder's logits (`recon`).
 //!
 //! # Training and freezing
 //! The VAE learns online from the frames of the first `train_episodes` (5, as in the paper)
@@ -35,6 +37,9 @@
 //! transfers between the simulator's roads.
 
 pub mod policy;
+mod recon;
+
+pub use recon::sigmoid_sq_error;
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -63,13 +68,20 @@ pub struct VaeConfig {
     /// VAE, which is then frozen (paper: 5). At least 1; the learner's
     /// `exploration_episodes` is raised to this if smaller.
     pub train_episodes: u32,
-    /// Adam steps on the VAE after each of those episodes.
+    /// Adam steps on the VAE after each of those episodes (default 1,200: 6,000 in all, about
+    /// 30 ms each on one core at 64×64). Why: with 400 (2,000 in all) the decoder still gave
+    /// the mean road for every frame; see `kl_weight`.
     pub optimise_steps: u32,
     /// Frames per VAE step.
     pub batch_size: usize,
-    /// Adam learning rate of the VAE.
+    /// Adam learning rate of the VAE (default 0.002).
     pub lr: f64,
-    /// β, the weight of the KL term against the summed squared error (1: the ELBO).
+    /// β, the weight of the KL term against the summed squared error (1: the ELBO; default
+    /// 0.1, a β-VAE with β < 1 that keeps more detail). Measured with `cargo run --release -p
+    /// l2d-agent --example vae_fit` (frames of 5 training roads, test-route frames): β 1, lr
+    /// 0.001, 2,000 steps gave RMS 18.9 of 255 and the same blurred mean road for every
+    /// frame; β 0.1, lr 0.002, 6,000 steps gave RMS 16.2 and draws the left road edge line
+    /// where it is (not yet the dashed centre line).
     pub kl_weight: f32,
     /// Most frames kept from the VAE's training episodes (12 KB each at 64×64; 5 episodes at
     /// the default time limit need at most 9,005); transitions beyond are dropped, for the
@@ -96,10 +108,10 @@ impl Default for VaeConfig {
         Self {
             latent: 32,
             train_episodes: 5,
-            optimise_steps: 400,
+            optimise_steps: 1200,
             batch_size: 64,
-            lr: 1e-3,
-            kl_weight: 1.0,
+            lr: 2e-3,
+            kl_weight: 0.1,
             max_frames: 20_000,
             actor_lr: None,
             critic_lr: None,
@@ -166,6 +178,11 @@ pub fn vae_loss(
     beta: f32,
 ) -> Result<VaeLoss> {
     let recon = (x_hat - x)?.sqr()?.flatten_from(1)?.sum(1)?;
+    loss_of(recon, mu, logvar, beta)
+}
+
+/// The loss from the per-frame reconstruction errors `recon` `[n]`.
+fn loss_of(recon: Tensor, mu: &Tensor, logvar: &Tensor, beta: f32) -> Result<VaeLoss> {
     let kl = kl_divergence(mu, logvar)?;
     let loss = (&recon + kl.affine(f64::from(beta), 0.0)?)?.mean_all()?;
     Ok(VaeLoss {
@@ -324,6 +341,11 @@ impl Vae {
 
     /// Reconstructions `[n, c, h, w]` in [0, 1] of latent codes `z` `[n, latent]`.
     pub fn decode(&self, p: &[Tensor], z: &Tensor) -> candle_core::Result<Tensor> {
+        candle_nn::ops::sigmoid(&self.decode_logits(p, z)?)
+    }
+
+    /// The decoder before its final sigmoid: logits `[n, c, h, w]` of latent codes `z`.
+    fn decode_logits(&self, p: &[Tensor], z: &Tensor) -> candle_core::Result<Tensor> {
         let k = 2 * LAYERS + 4;
         let n = z.dim(0)?;
         let (h4, w4) = {
@@ -344,7 +366,7 @@ impl Vae {
             let (w_, b_) = (&p[k + 2 + 2 * l], &p[k + 3 + 2 * l]);
             x = conv_transpose3x3s2_with(&x, w_, b_, mirror_padding(h, w), spec)?;
         }
-        candle_nn::ops::sigmoid(&x)
+        Ok(x)
     }
 
     /// The latent means of `frames` (u8 HWC, as the camera sends them), one `Vec` per frame.
@@ -385,8 +407,9 @@ impl Vae {
             .collect();
         let eps = Tensor::from_vec(eps, (n, self.latent), &Device::Cpu)?;
         let z = (&mu + logvar.affine(0.5, 0.0)?.exp()?.mul(&eps)?)?;
-        let x_hat = self.decode(p, &z)?;
-        vae_loss(x, &x_hat, &mu, &logvar, self.kl_weight)
+        // the same value as `vae_loss(x, &self.decode(p, &z)?, ...)`, fused (see `recon`)
+        let recon = sigmoid_sq_error(&self.decode_logits(p, &z)?, x)?;
+        loss_of(recon, &mu, &logvar, self.kl_weight)
     }
 
     /// One Adam step on `frames` (u8 HWC).
