@@ -1,10 +1,9 @@
 //! The reconstruction term `Σ_pixels (σ(ℓ) − x)²` per frame as one fused CPU op over the
 //! decoder's logits `ℓ`, with its backward `∂/∂ℓ = 2 (σ(ℓ) − x) σ(ℓ) (1 − σ(ℓ))`.
 //!
-//! The same value as `sigmoid(ℓ)` followed by `(x̂ − x)²` summed, but in one pass: candle's
-//! CPU element-wise ops run one scalar loop per op, and over the 64 × 12,288 values of a
-//! batch the sigmoid, the difference, the square, the sum and their backward took 45% of a
-//! VAE step (perf, `vae_fit`).
+//! The same value as `sigmoid(ℓ)` followed by `(x̂ − x)²` summed, but in one pass over the
+//! 64 × 12,288 values of a batch instead of one candle op (and tensor) each for the sigmoid,
+//! the difference, the square, the sum and each of their backward steps.
 
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, bail};
 use rayon::prelude::*;
