@@ -170,7 +170,10 @@ pub struct LearnerConfig {
     /// lane keeping a horizontal shift is what a change of heading looks like, so it
     /// corrupts the very signal the policy needs. Measured by fitting the paper's encoder to
     /// the true heading error on 750 frames of random driving and scoring it on 1,000 frames
-    /// of other roads (R²): 0.15–0.45 with shifts both ways, 0.70 vertical only, 0.49 none.
+    /// of other roads (R², `cargo run --release -p l2d-agent --example vision_probe --
+    /// --shifts both|vertical|none`): 0.15 with shifts both ways, 0.70 vertical only, 0.49
+    /// none. `benches/learning.sh`, 10 episodes, mean metres per disengagement over 5 seeds:
+    /// 12.2 both ways, 16.0 vertical only (the zero policy: 13.7).
     pub augment_horizontal: bool,
     /// TD3 (Fujimoto et al.): two critics with the clipped double-Q target and target
     /// policy smoothing (off in the paper; on by default). Why: with DDPG's single critic
