@@ -110,64 +110,35 @@ mod tests {
 
     /// Value and gradient match the unfused composition.
     #[test]
-    fn matches_sigmoid_then_summed_squared_error() {
+    fn matches_sigmoid_then_summed_squared_error() -> Result<()> {
         let dev = &Device::Cpu;
-        let l: Vec<f32> = (0..2 * 3 * 4 * 5)
+        let n = 2 * 3 * 4 * 5;
+        let l: Vec<f32> = (0..n)
             .map(|i| ((i * 37 % 23) as f32 - 11.0) / 3.0)
             .collect();
-        let x: Vec<f32> = (0..2 * 3 * 4 * 5)
-            .map(|i| (i * 13 % 17) as f32 / 16.0)
-            .collect();
-        let lv = Var::from_vec(l, (2, 3, 4, 5), dev).unwrap();
-        let x = Tensor::from_vec(x, (2, 3, 4, 5), dev).unwrap();
-        let fused = sigmoid_sq_error(lv.as_tensor(), &x).unwrap();
-        let plain = (candle_nn::ops::sigmoid(lv.as_tensor()).unwrap() - &x)
-            .unwrap()
-            .sqr()
-            .unwrap()
-            .flatten_from(1)
-            .unwrap()
-            .sum(1)
-            .unwrap();
-        let (f, p) = (
-            fused.to_vec1::<f32>().unwrap(),
-            plain.to_vec1::<f32>().unwrap(),
-        );
-        for (a, b) in f.iter().zip(&p) {
+        let x: Vec<f32> = (0..n).map(|i| (i * 13 % 17) as f32 / 16.0).collect();
+        let lv = Var::from_vec(l, (2, 3, 4, 5), dev)?;
+        let x = Tensor::from_vec(x, (2, 3, 4, 5), dev)?;
+        let fused = sigmoid_sq_error(lv.as_tensor(), &x)?;
+        let plain = (candle_nn::ops::sigmoid(lv.as_tensor())? - &x)?
+            .sqr()?
+            .flatten_from(1)?
+            .sum(1)?;
+        for (a, b) in fused.to_vec1::<f32>()?.iter().zip(plain.to_vec1::<f32>()?) {
             assert!((a - b).abs() < 1e-4 * b.abs().max(1.0), "{a} vs {b}");
         }
-        // weight the rows differently so the row's upstream gradient matters
-        let w = Tensor::new(&[1.0f32, -2.0], dev).unwrap();
-        let gf = fused
-            .mul(&w)
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .backward()
-            .unwrap();
-        let gp = plain
-            .mul(&w)
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .backward()
-            .unwrap();
-        let (gf, gp) = (
-            gf.get(lv.as_tensor())
+        // Rows weighted differently, so that each row's upstream gradient matters.
+        let w = Tensor::new(&[1.0f32, -2.0], dev)?;
+        let grad = |t: &Tensor| -> Result<Vec<f32>> {
+            let g = t.mul(&w)?.sum_all()?.backward()?;
+            g.get(lv.as_tensor())
                 .unwrap()
-                .flatten_all()
-                .unwrap()
+                .flatten_all()?
                 .to_vec1::<f32>()
-                .unwrap(),
-            gp.get(lv.as_tensor())
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .to_vec1::<f32>()
-                .unwrap(),
-        );
-        for (a, b) in gf.iter().zip(&gp) {
+        };
+        for (a, b) in grad(&fused)?.iter().zip(grad(&plain)?) {
             assert!((a - b).abs() < 1e-5, "{a} vs {b}");
         }
+        Ok(())
     }
 }
