@@ -160,7 +160,8 @@ pub struct LearnerConfig {
     /// 11.3 m (seed 2, 19 disengagements over the 250 m route); with both 64.0 m (8
     /// disengagements) and 103.0 m (3). The zero policy: 26.1 m (23) and 22.4 m (24).
     /// (`benches/learning.sh`, through `l2d run`, did not reproduce those two seeds' figures
-    /// after 10 episodes; its curve over 30 episodes is in the README.)
+    /// after 10 episodes: the harness ran at another `RAYON_NUM_THREADS`, which changes the
+    /// matmul's rounding and so the run; the bench's curve over 30 episodes is in the README.)
     pub layer_norm: bool,
     /// DrQ random-shift augmentation: pad observations and next observations by this many
     /// pixels (replicating the border) and crop back at random (DrQ: 4; 0 = off, the paper;
