@@ -131,10 +131,7 @@ fn main() -> Result<()> {
         }
         let idx: Vec<usize> = (0..64).map(|_| rng.random_range(0..tf.len())).collect();
         let refs: Vec<&[u8]> = idx.iter().map(|&i| &tf[i][..]).collect();
-        let mut sh = random_shifts(64, pad, &mut rng);
-        if !horizontal {
-            sh.iter_mut().for_each(|s| s.1 = pad);
-        }
+        let sh = random_shifts(64, pad, horizontal, &mut rng);
         let x = images(&refs, CHW, pad, &sh)?;
         let y: Vec<f32> = idx.iter().flat_map(|&i| ty[i]).collect();
         let y = Tensor::from_vec(y, (64, 2), &Device::Cpu)?;

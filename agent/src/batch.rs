@@ -141,13 +141,23 @@ fn image(
     }
 }
 
-/// `n` random shifts in `0..=2·pad` (none if `pad` is 0).
-pub fn random_shifts(n: usize, pad: usize, rng: &mut Pcg64Mcg) -> Vec<(usize, usize)> {
+/// `n` random shifts `(dy, dx)` in `0..=2·pad` (none if `pad` is 0); without `horizontal`
+/// every `dx` is `pad` (no sideways shift). `dx` is drawn either way, so that the random
+/// stream, and with it every other draw of a run, does not depend on `horizontal`.
+pub fn random_shifts(
+    n: usize,
+    pad: usize,
+    horizontal: bool,
+    rng: &mut Pcg64Mcg,
+) -> Vec<(usize, usize)> {
     if pad == 0 {
         return vec![];
     }
     (0..n)
-        .map(|_| (rng.random_range(0..=2 * pad), rng.random_range(0..=2 * pad)))
+        .map(|_| {
+            let (dy, dx) = (rng.random_range(0..=2 * pad), rng.random_range(0..=2 * pad));
+            (dy, if horizontal { dx } else { pad })
+        })
         .collect()
 }
 
@@ -183,7 +193,7 @@ mod tests {
                 .map(|_| (0..c * h * w).map(|_| rng.random::<u8>()).collect())
                 .collect();
             let refs: Vec<&[u8]> = frames.iter().map(|f| &f[..]).collect();
-            let shifts = random_shifts(5, pad, &mut rng);
+            let shifts = random_shifts(5, pad, true, &mut rng);
             let got = images(&refs, (c, h, w), pad, &shifts).unwrap();
             assert_eq!(got.dims(), &[5, c, h, w]);
             let got = got.flatten_all().unwrap().to_vec1::<f32>().unwrap();

@@ -837,13 +837,9 @@ impl Learner {
         let (img, next_img) = match self.spec.image {
             Some(chw) => {
                 let pad = self.cfg.augment_pad;
-                let mut sh0 = batch::random_shifts(n, pad, &mut self.rng_aug);
-                let mut sh1 = batch::random_shifts(n, pad, &mut self.rng_aug);
-                if !self.cfg.augment_horizontal {
-                    for s in sh0.iter_mut().chain(&mut sh1) {
-                        s.1 = pad;
-                    }
-                }
+                let side = self.cfg.augment_horizontal;
+                let sh0 = batch::random_shifts(n, pad, side, &mut self.rng_aug);
+                let sh1 = batch::random_shifts(n, pad, side, &mut self.rng_aug);
                 let f0: Vec<&[u8]> = sampled.slots.iter().map(|&s| r.frame(s)).collect();
                 let f1: Vec<&[u8]> = next.iter().map(|&s| r.frame(s)).collect();
                 (

@@ -183,12 +183,11 @@ impl CustomOp3 for ConvTOp {
             // One pass on the host: candle's sum over the non-last dims walks the tensor with
             // strides and took 46% of a VAE step (perf, `vae_fit`).
             let g = grad.contiguous()?;
-            let d = g.dims4()?;
-            let d = [d.0, d.1, d.2, d.3];
+            let (_, d1, d2, d3) = g.dims4()?;
             let v = g.flatten_all()?.to_vec1::<f32>()?;
             let db = match self.output {
                 Order::Nchw => {
-                    let (c, hw) = (d[1], d[2] * d[3]);
+                    let (c, hw) = (d1, d2 * d3);
                     let mut db = vec![0f32; c];
                     for (k, plane) in v.chunks_exact(hw).enumerate() {
                         db[k % c] += plane.iter().sum::<f32>();
@@ -196,7 +195,7 @@ impl CustomOp3 for ConvTOp {
                     db
                 }
                 Order::Nhwc => {
-                    let c = d[3];
+                    let c = d3;
                     let mut db = vec![0f32; c];
                     for px in v.chunks_exact(c) {
                         for (b, &x) in db.iter_mut().zip(px) {
