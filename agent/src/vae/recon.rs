@@ -4,8 +4,8 @@
 //! The same value as `sigmoid(ℓ)` followed by `(x̂ − x)²` summed, but in one pass over the
 //! 64 × 12,288 values of a batch instead of one candle op (and tensor) each for the sigmoid,
 //! the difference, the square, the sum and each of their backward steps. Measured with
-//! `vae_fit --steps 500` on one core: 15–19 s fused, 18–19 s unfused, a small gain (the saving of
-//! that change was the transposed convolution's bias gradient, see `conv::transpose`).
+//! `vae_fit --steps 500` on one core: 15–19 s fused, 18–19 s unfused, a small gain (the big
+//! saving was the transposed convolution's bias gradient, see `conv::transpose`).
 
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, bail};
 use rayon::prelude::*;
