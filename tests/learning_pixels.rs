@@ -1,9 +1,10 @@
 //! Learning from pixels through the product's own path: `l2d run` with the default config
 //! (DDPG with TD3's critics on the camera frames through the paper's conv encoder) trains for
-//! 30 episodes on seed 1, then drives the 250 m test route; it must average more than twice
-//! the zero policy's metres per disengagement on the same route (measured: 83.3 m vs 10.9 m).
+//! 20 episodes on seed 1, then drives the 250 m test route; it must average more than twice
+//! the zero policy's metres per disengagement on the same route (measured: one disengagement,
+//! 250.0 m, vs 10.9 m).
 //!
-//! About 90 s on the development machine's 2 cores, so it runs in CI, but only in the
+//! About a minute on the development machine's 2 cores, so it runs in CI, but only in the
 //! default-features invocation of `.ci/run` (the `camera` feature changes nothing here).
 //! After only 10 episodes the pixel learner is not yet better than the zero policy; see
 //! `benches/learning.sh` and the README. `cargo test -p l2d-agent --test learning` checks
@@ -34,15 +35,15 @@ fn run(dir: &std::path::Path, extra: &[&str]) -> f64 {
 
 #[test]
 #[cfg_attr(feature = "camera", ignore = "run by the default-features invocation")]
-fn thirty_episodes_from_pixels_beat_the_zero_policy() {
+fn twenty_episodes_from_pixels_beat_the_zero_policy() {
     let zero = run(
         &scratch("pixels-zero"),
         &["--policy", "zero", "--tasks", "test"],
     );
-    let learned = run(&scratch("pixels-learned"), &["--tasks", "train*30,test"]);
+    let learned = run(&scratch("pixels-learned"), &["--tasks", "train*20,test"]);
     assert!(
         learned > 2.0 * zero,
-        "after 30 training episodes from pixels: {learned:.1} m per disengagement; the zero \
+        "after 20 training episodes from pixels: {learned:.1} m per disengagement; the zero \
          policy: {zero:.1} m"
     );
 }

@@ -7,7 +7,8 @@
 //! the same frames.
 //!
 //! `cargo run --release -p l2d-agent --example vision_probe -- [--frames 750]
-//!  [--shifts both|vertical|none] [--weather clear]`
+//!  [--shifts both|vertical|none] [--weather clear] [--pitch DEG] [--hfov DEG]` (the camera's
+//!  downward pitch and horizontal field of view, default 18° and 80°)
 
 use anyhow::{Context, Result, bail};
 use candle_core::{Device, Tensor};
@@ -58,6 +59,8 @@ fn collect(veh: &mut SimVehicle, pol: &mut Policy, first_road: u64, n: usize) ->
 
 fn main() -> Result<()> {
     let (mut n, mut shifts, mut sim) = (750usize, "vertical".to_string(), SimConfig::default());
+    let mut cam = CameraConfig::default();
+    let mut jitter = 0.0f32;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         let mut val = || args.next().context("missing value");
@@ -65,6 +68,9 @@ fn main() -> Result<()> {
             "--frames" => n = val()?.parse()?,
             "--shifts" => shifts = val()?,
             "--weather" => sim.weather = Some(val()?.parse()?),
+            "--pitch" => cam.pitch_deg = val()?.parse()?,
+            "--hfov" => cam.hfov_deg = val()?.parse()?,
+            "--jitter" => jitter = val()?.parse()?,
             _ => bail!("unknown argument {a}"),
         }
     }
@@ -75,7 +81,7 @@ fn main() -> Result<()> {
         s => bail!("--shifts is both, vertical or none, not {s}"),
     };
     let ctl = ControlConfig::default();
-    let mut veh = SimVehicle::new(&sim, &CameraConfig::default(), &ctl, 1);
+    let mut veh = SimVehicle::new(&sim, &cam, &ctl, 1);
     let mut pol = Policy::Random(RandomPolicy::new(&LearnerConfig::default(), 3));
     let (tf, ty) = collect(&mut veh, &mut pol, 0, n)?;
     let (ef, ey) = collect(&mut veh, &mut pol, 5000, 1000)?;
@@ -132,7 +138,18 @@ fn main() -> Result<()> {
         let idx: Vec<usize> = (0..64).map(|_| rng.random_range(0..tf.len())).collect();
         let refs: Vec<&[u8]> = idx.iter().map(|&i| &tf[i][..]).collect();
         let sh = random_shifts(64, pad, horizontal, &mut rng);
-        let x = images(&refs, CHW, pad, &sh)?;
+        let mut x = images(&refs, CHW, pad, &sh)?;
+        if jitter > 0.0 {
+            // per frame: contrast 1 ± jitter, brightness ± jitter/2
+            let mut draw = |c: f32| -> Result<Tensor> {
+                let v: Vec<f32> = (0..64)
+                    .map(|_| c + rng.random_range(-jitter..=jitter))
+                    .collect();
+                Ok(Tensor::from_vec(v, (64, 1, 1, 1), &Device::Cpu)?)
+            };
+            let (a, b) = (draw(1.0)?, (draw(0.0)? * 0.5)?);
+            x = x.broadcast_mul(&a)?.broadcast_add(&b)?;
+        }
         let y: Vec<f32> = idx.iter().flat_map(|&i| ty[i]).collect();
         let y = Tensor::from_vec(y, (64, 2), &Device::Cpu)?;
         let p = head.forward(&gh.tracked(), &enc.forward(&ge.tracked(), &x)?)?;

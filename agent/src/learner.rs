@@ -65,10 +65,12 @@ use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
 use crate::batch;
+use crate::decoder::DecoderDef;
 use crate::nets::{EncoderDef, EncoderKind, HeadDef, TargetGroup, VarGroup};
 use crate::noise::{OuNoise, noise_scale};
 use crate::optim::{Adam, AdamParams, AdamState};
 use crate::replay::{Replay, ReplaySnapshot, SlotSpec, SnapshotMemory};
+use crate::vae::sigmoid_sq_error;
 
 /// How the pure exploration episodes act.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -85,14 +87,24 @@ pub enum ExplorationPolicy {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LearnerConfig {
-    /// Discount factor γ (paper: 0.9).
+    /// Discount factor γ (paper: 0.9; default 0.98). Why: at 10 policy steps a second, γ
+    /// 0.9 looks about 10 steps (under 2 m at 6.5 km/h) ahead, so a disengagement lowers the
+    /// value of only the last metre or two before it and the critic barely ranks steering.
+    /// Truth-state proxy (`cargo run --release -p l2d-agent --example drive_diag -- --truth
+    /// --seed N --episodes 10 --learner '{"mlp_encoder":[64],"layer_norm":false,"gamma":G}'`,
+    /// the other settings the defaults), seeds 1–10, test route driven without
+    /// disengagement: γ 0.9 on 4 of 10, 0.95 on 8, 0.98 on 10, 0.99 on 9. From pixels
+    /// (`benches/learning.sh 1 2 3 4 5`), seeds that drove the route clean after 10 / 20 /
+    /// 30 episodes: 0 / 0 / 0 of 5 with 0.9, 0 / 2 / 3 of 5 with 0.98 (mean metres per
+    /// disengagement 16.0 / 41.1 / 59.4 and 17.2 / 166.7 / 161.0).
     pub gamma: f32,
     /// Optimisation steps per call of `optimise`, i.e. after each training episode (paper:
     /// 250; default 500). Why 500: with 250 the critic's values have not settled after a
     /// short episode's data arrives. Measured on the simulator with the true lane pose as
     /// state (`cargo run --release -p l2d-agent --example drive_diag -- --truth`, seeds 1–5,
     /// 10 training episodes, TD3, τ 0.05, pre-tanh penalty 0.3): 250 steps drove the 250 m
-    /// test route without disengagement on 2 of 5 seeds, 500 on 4 of 5, 1000 on 1 of 5.
+    /// test route without disengagement on 2 of 5 seeds, 500 on 4 of 5, 1000 on 1 of 5 (at
+    /// γ 0.9 then); with γ 0.98, seeds 1–10: 250 steps on 4 of 10, 500 and 1000 on 10.
     pub optimise_steps: u32,
     /// Transitions per optimisation step (paper: 64).
     pub batch_size: usize,
@@ -199,12 +211,25 @@ pub struct LearnerConfig {
     /// 1.6 m on every seed). The penalty keeps the actor where the critic has no clear
     /// preference. Truth-state proxy: without it one seed of five still saturated.
     pub actor_pre_tanh_l2: f32,
+    /// Pixels only: the learning rate of an auxiliary reconstruction loss (SAC-AE, Yarats et
+    /// al.; 0: off, the paper). A decoder mirroring the conv encoder
+    /// ([`crate::decoder::DecoderDef`]) reconstructs each batch's observations, as the
+    /// encoder saw them (shifted), from the encoder's features; after every critic update
+    /// the summed squared error per frame trains the decoder and the encoder with their own
+    /// Adam at this rate. It gives the encoder a signal about the whole image from the first
+    /// batch on, where the critic's TD error says little until values have spread. Measured
+    /// (`benches/learning.sh`-style runs of `train*10,test`, seeds 1–5, one thread each, two
+    /// at a time, γ 0.98): with rate 0.001, 22.7 / 4.8 / 11.4 / 6.6 / 31.3 m per
+    /// disengagement (mean 15.3) against 11.9 / 12.5 / 3.7 / 8.1 / 50.0 (mean 17.2) without,
+    /// no gain after 10 episodes, while 500 optimisation steps took 39.6 s instead of 4.4 s
+    /// (the decoder's transposed convolutions over 64 frames per step). Off by default.
+    pub aux_recon_lr: f64,
 }
 
 impl Default for LearnerConfig {
     fn default() -> Self {
         Self {
-            gamma: 0.9,
+            gamma: 0.98,
             optimise_steps: 500,
             batch_size: 64,
             actor_lr: 1e-4,
@@ -238,6 +263,7 @@ impl Default for LearnerConfig {
             target_noise_clip: 0.5,
             policy_delay: 1,
             actor_pre_tanh_l2: 0.3,
+            aux_recon_lr: 0.0,
         }
     }
 }
@@ -318,6 +344,10 @@ pub struct OptimiseStep {
     /// Mean |pre-tanh output| of the actor on the batch, if updated (saturation watch: far
     /// above 2 means the policy sits at ±1).
     pub actor_pre_tanh_abs: Option<f32>,
+    /// The auxiliary reconstruction loss of the batch (before its update), with
+    /// `aux_recon_lr` > 0.
+    #[serde(default)]
+    pub recon_loss: Option<f32>,
 }
 
 /// What an `optimise` call did: means over its steps.
@@ -339,6 +369,10 @@ pub struct OptimiseReport {
     pub critic_grad_norm: f32,
     /// Mean |pre-tanh| actor output.
     pub actor_pre_tanh_abs: Option<f32>,
+    /// Mean auxiliary reconstruction loss (summed squared error per frame, pixel values in
+    /// [0, 1]), with `aux_recon_lr` > 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recon_loss: Option<f32>,
     /// Never-sampled transitions drawn.
     pub fresh: usize,
 }
@@ -372,6 +406,15 @@ pub struct LearnerSnapshot {
     rng_sample: Pcg64Mcg,
     rng_aug: Pcg64Mcg,
     counters: Counters,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    aux: Option<AuxValues>,
+}
+
+/// The auxiliary decoder's weights and its optimiser's state.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct AuxValues {
+    decoder: GroupValues,
+    opt: AdamState,
 }
 
 /// What a snapshot costs, in bytes.
@@ -401,10 +444,14 @@ impl LearnerSnapshot {
                 .sum::<usize>()
         };
         let adam = |s: &AdamState| -> usize { s.m.iter().chain(&s.v).map(Vec::len).sum::<usize>() };
+        let aux = self.aux.as_ref().map_or(0, |a| {
+            floats(std::slice::from_ref(&a.decoder)) + adam(&a.opt)
+        });
         let n = floats(&self.online)
             + floats(&self.targets)
             + adam(&self.critic_opt)
-            + adam(&self.actor_opt);
+            + adam(&self.actor_opt)
+            + aux;
         SnapshotCost {
             networks: 4 * n,
             replay: self.replay.memory(),
@@ -452,6 +499,14 @@ pub struct Learner {
     rng_sample: Pcg64Mcg,
     rng_aug: Pcg64Mcg,
     counters: Counters,
+    aux: Option<Aux>,
+}
+
+/// The auxiliary reconstruction loss's decoder and its optimiser (over decoder and encoder).
+struct Aux {
+    def: DecoderDef,
+    dec: VarGroup,
+    opt: Adam,
 }
 
 fn stream(seed: u64, k: u64) -> Pcg64Mcg {
@@ -549,7 +604,20 @@ impl Learner {
         };
         let replay = Replay::new(slot, cfg.replay_capacity, cfg.per_alpha, cfg.per_eps)?;
         let noise = OuNoise::new(spec.action_dim, cfg.ou_theta, cfg.ou_mu, cfg.ou_sigma);
+        let aux = match spec.image {
+            Some(chw) if cfg.aux_recon_lr > 0.0 => {
+                let def =
+                    DecoderDef::new(chw, cfg.conv_channels, cfg.conv_layers, encoder.out_dim())?;
+                let dec = VarGroup::init("decoder", def.specs(), &mut stream(seed, 4))?;
+                let mut vars = enc.vars.clone();
+                vars.extend(dec.vars.iter().cloned());
+                let opt = Adam::new(vars, adam(cfg.aux_recon_lr));
+                Some(Aux { def, dec, opt })
+            }
+            _ => None,
+        };
         Ok(Self {
+            aux,
             spec,
             encoder,
             actor_head,
@@ -582,9 +650,11 @@ impl Learner {
         self.spec
     }
 
-    /// Trainable parameters of the online networks (encoder, actor, critics).
+    /// Trainable parameters of the online networks (encoder, actor, critics, and the
+    /// auxiliary decoder if there is one).
     pub fn parameter_count(&self) -> usize {
         self.groups()
+            .chain(self.aux.as_ref().map(|a| &a.dec))
             .flat_map(|g| &g.vars)
             .map(|v| v.elem_count())
             .sum()
@@ -763,6 +833,7 @@ impl Learner {
         }
         let (mut actor_loss, mut pre_tanh, mut actor_n) = (0.0f64, 0.0f64, 0u32);
         let (mut cl, mut q, mut td, mut gn) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        let mut recon = 0.0f64;
         for k in 1..=total {
             let st = self.optimise_step(k, total)?;
             rep.steps = k;
@@ -771,6 +842,7 @@ impl Learner {
             q += f64::from(st.q_mean);
             td += f64::from(st.td_abs_mean);
             gn += f64::from(st.critic_grad_norm);
+            recon += f64::from(st.recon_loss.unwrap_or(0.0));
             if let (Some(l), Some(p)) = (st.actor_loss, st.actor_pre_tanh_abs) {
                 actor_loss += f64::from(l);
                 pre_tanh += f64::from(p);
@@ -786,6 +858,9 @@ impl Learner {
         rep.q_mean = (q / n) as f32;
         rep.td_abs_mean = (td / n) as f32;
         rep.critic_grad_norm = (gn / n) as f32;
+        if self.aux.is_some() {
+            rep.recon_loss = Some((recon / n) as f32);
+        }
         if actor_n > 0 {
             rep.actor_loss = Some((actor_loss / f64::from(actor_n)) as f32);
             rep.actor_pre_tanh_abs = Some((pre_tanh / f64::from(actor_n)) as f32);
@@ -913,7 +988,19 @@ impl Learner {
         let y = (nq.mul(&b.gamma_nd)? + &b.r)?.detach();
 
         // Critic (and encoder) update.
-        let f = self.features(&self.enc.tracked(), b.img.as_ref(), &b.s)?;
+        let enc = self.enc.tracked();
+        let (f, h) = match b.img.as_ref() {
+            Some(img) => {
+                let h = self.encoder.forward(&enc, img)?;
+                let f = if self.spec.scalars > 0 {
+                    Tensor::cat(&[&h, &b.s], 1)?
+                } else {
+                    h.clone()
+                };
+                (f, Some(h))
+            }
+            None => (self.encoder.forward(&enc, &b.s)?, None),
+        };
         let q_in = Tensor::cat(&[&f, &b.a], 1)?;
         let mut loss = None::<Tensor>;
         let mut td0 = None;
@@ -939,6 +1026,15 @@ impl Learner {
         let critic_grad_norm = self.critic_opt.step(&grads, self.cfg.grad_clip)?;
         drop(grads);
         self.replay.update_priorities(&b.slots, &td0);
+        // Auxiliary reconstruction: decoder and encoder, from the same (pre-update) features.
+        let mut recon_loss = None;
+        if let (Some(aux), Some(h), Some(img)) = (self.aux.as_mut(), &h, &b.img) {
+            let logits = aux.def.logits(&aux.dec.tracked(), h)?;
+            let l = sigmoid_sq_error(&logits, img)?.mean_all()?;
+            recon_loss = Some(l.to_scalar::<f32>()?);
+            let grads = l.backward()?;
+            aux.opt.step(&grads, None)?;
+        }
         let q_mean = (y.sum_all()?.to_scalar::<f32>()? + td0.iter().sum::<f32>()) / n as f32;
         let td_abs_mean = td0.iter().map(|d| d.abs()).sum::<f32>() / n as f32;
         self.counters.optimise_steps += 1;
@@ -956,6 +1052,7 @@ impl Learner {
             actor_loss: None,
             actor_grad_norm: None,
             actor_pre_tanh_abs: None,
+            recon_loss,
         };
         if self
             .counters
@@ -1032,6 +1129,16 @@ impl Learner {
             rng_sample: self.rng_sample.clone(),
             rng_aug: self.rng_aug.clone(),
             counters: self.counters,
+            aux: match &self.aux {
+                Some(a) => Some(AuxValues {
+                    decoder: GroupValues {
+                        name: a.dec.name.clone(),
+                        values: a.dec.values()?,
+                    },
+                    opt: a.opt.state().clone(),
+                }),
+                None => None,
+            },
         })
     }
 
@@ -1059,6 +1166,16 @@ impl Learner {
             fits(&s.online) && fits(&s.targets),
             "the snapshot's networks do not fit this learner (another configuration?)"
         );
+        ensure!(
+            s.aux.is_some() == self.aux.is_some(),
+            "the snapshot was taken {} the auxiliary decoder, this learner has {} (learner.aux_recon_lr)",
+            if s.aux.is_some() { "with" } else { "without" },
+            if self.aux.is_some() { "one" } else { "none" }
+        );
+        if let (Some(a), Some(v)) = (self.aux.as_mut(), &s.aux) {
+            a.opt.set_state(&v.opt)?;
+            a.dec.set_values(&v.decoder.values)?;
+        }
         self.critic_opt.set_state(&s.critic_opt)?;
         self.actor_opt.set_state(&s.actor_opt)?;
         self.replay.restore(&s.replay)?;
@@ -1090,12 +1207,18 @@ impl Learner {
                 m.insert(format!("target.{}.{}", g.name, p.name), tt.clone());
             }
         }
+        if let Some(a) = &self.aux {
+            for (p, v) in a.dec.specs.iter().zip(&a.dec.vars) {
+                m.insert(format!("{}.{}", a.dec.name, p.name), v.as_tensor().detach());
+            }
+        }
         m
     }
 
     /// Write every network (online and target) to `path` as safetensors, named
     /// `encoder.conv0.weight`, `actor.fc1.bias`, `critic0.fc0.weight`,
-    /// `target.encoder.conv0.weight`, ...
+    /// `target.encoder.conv0.weight`, ... (and `decoder.dec_fc.weight`, ... with the
+    /// auxiliary decoder, which has no target).
     pub fn save_weights(&self, path: &Path) -> Result<()> {
         candle_core::safetensors::save(&self.named_tensors(), path)
             .with_context(|| format!("writing the network weights to {}", path.display()))
@@ -1131,8 +1254,21 @@ impl Learner {
             online.push(on);
             targets.push(TargetGroup::from_values(g, &tv)?);
         }
+        let decoder = match &self.aux {
+            Some(a) => Some(
+                a.dec
+                    .specs
+                    .iter()
+                    .map(|p| take(format!("{}.{}", a.dec.name, p.name), &p.shape))
+                    .collect::<Result<Vec<_>>>()?,
+            ),
+            None => None,
+        };
         for (g, v) in groups.iter().zip(&online) {
             g.set_values(v)?;
+        }
+        if let (Some(a), Some(v)) = (&self.aux, &decoder) {
+            a.dec.set_values(v)?;
         }
         self.t_critics = targets.split_off(2);
         self.t_actor = targets.pop().expect("actor target");

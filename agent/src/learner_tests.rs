@@ -50,6 +50,7 @@ fn all_options(cfg: LearnerConfig) -> LearnerConfig {
         augment_pad: 4,
         td3: true,
         policy_delay: 2,
+        aux_recon_lr: 1e-3,
         ..cfg
     }
 }
@@ -519,4 +520,46 @@ fn image_shifts_are_vertical_unless_horizontal_is_asked_for() {
             assert_eq!(moved, 0.0, "vertical shifts must leave vertical bars alone");
         }
     }
+}
+
+/// The auxiliary decoder learns to reconstruct the frames, moves the encoder, is saved with
+/// the weights, and a snapshot with it does not fit a learner without it.
+#[test]
+fn the_auxiliary_decoder_learns_to_reconstruct_and_travels_with_the_weights() {
+    let cfg = LearnerConfig {
+        optimise_steps: 60,
+        aux_recon_lr: 3e-3,
+        ..small_cfg()
+    };
+    let mut l = Learner::new(&cfg, image_spec(), 7).unwrap();
+    let enc0 = l.enc.values().unwrap();
+    train_task(&mut l, 0.0);
+    train_task(&mut l, 0.3);
+    let mut losses = vec![];
+    for _ in 0..3 {
+        l.optimise(&mut |st| {
+            losses.push(st.recon_loss.unwrap());
+            true
+        })
+        .unwrap();
+    }
+    let (first, last) = (losses[0], losses[losses.len() - 1]);
+    assert!(last < 0.5 * first, "recon loss {first} -> {last}");
+    assert_ne!(l.enc.values().unwrap(), enc0);
+    let plain = Learner::new(&small_cfg(), image_spec(), 7).unwrap();
+    assert!(l.parameter_count() > plain.parameter_count());
+
+    let dir = std::env::temp_dir().join(format!("l2d-learner-aux-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("model.safetensors");
+    l.save_weights(&path).unwrap();
+    let mut b = Learner::new(&cfg, image_spec(), 8).unwrap();
+    b.load_weights(&path).unwrap();
+    let (sa, sb) = (l.snapshot().unwrap(), b.snapshot().unwrap());
+    assert!(sa.aux.as_ref().unwrap().decoder == sb.aux.as_ref().unwrap().decoder);
+    std::fs::remove_dir_all(&dir).ok();
+
+    let mut other = Learner::new(&small_cfg(), image_spec(), 7).unwrap();
+    let e = other.restore(&sa).unwrap_err();
+    assert!(format!("{e:#}").contains("aux_recon_lr"), "{e:#}");
 }

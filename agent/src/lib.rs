@@ -10,6 +10,7 @@ pub mod batch;
 pub mod bench;
 pub mod checkpoint;
 pub mod conv;
+pub mod decoder;
 pub mod kernels;
 pub mod learner;
 pub mod messages;

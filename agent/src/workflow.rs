@@ -803,12 +803,13 @@ impl Agent {
         })?;
         if let Some(r) = &report.ddpg {
             tracing::info!(
-                "optimised {} steps in {:.1} s: critic {:.4}, actor {:?}, |pre-tanh| {:?}",
+                "optimised {} steps in {:.1} s: critic {:.4}, actor {:?}, |pre-tanh| {:?}, recon {:?}",
                 r.steps,
                 started.elapsed().as_secs_f32(),
                 r.critic_loss,
                 r.actor_loss,
-                r.actor_pre_tanh_abs
+                r.actor_pre_tanh_abs,
+                r.recon_loss
             );
         }
         Ok(report)

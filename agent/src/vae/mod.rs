@@ -52,7 +52,8 @@ use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
 use crate::batch;
-use crate::conv::{Order, Spec, conv_stack, conv_transpose3x3s2_with, mirror_padding, out_dim};
+use crate::conv::{conv_stack, out_dim};
+use crate::decoder::DecoderDef;
 use crate::nets::{Init, ParamSpec, VarGroup, linear};
 use crate::optim::{Adam, AdamParams, AdamState};
 use crate::slots::SlotVec;
@@ -220,8 +221,8 @@ pub struct VaeSnapshot {
 pub struct Vae {
     chw: (usize, usize, usize),
     latent: usize,
-    /// The input size of each encoder layer.
-    sizes: Vec<(usize, usize)>,
+    /// The decoder (from the latent).
+    decoder: DecoderDef,
     params: VarGroup,
     opt: Adam,
     rng: Pcg64Mcg,
@@ -243,7 +244,6 @@ impl Vae {
             c > 0 && c <= CH,
             "the VAE reads 1 to {CH} channels, not {c}"
         );
-        let mut sizes = vec![];
         for l in 0..LAYERS {
             ensure!(
                 h >= 3 && w >= 3,
@@ -251,7 +251,6 @@ impl Vae {
                 chw.1,
                 chw.2
             );
-            sizes.push((h, w));
             (h, w) = (out_dim(h), out_dim(w));
         }
         let feat = CH * h * w;
@@ -275,14 +274,8 @@ impl Vae {
         };
         lin(&mut specs, "mu", feat, cfg.latent);
         lin(&mut specs, "logvar", feat, cfg.latent);
-        lin(&mut specs, "dec_fc", cfg.latent, feat);
-        for l in 0..LAYERS {
-            let cout = if l + 1 == LAYERS { c } else { CH };
-            // PyTorch's ConvTranspose2d: fan_in from weight.size(1) · k · k.
-            let b = 1.0 / ((cout * 9) as f32).sqrt();
-            specs.push(p(format!("deconv{l}.weight"), vec![CH, cout, 3, 3], b));
-            specs.push(p(format!("deconv{l}.bias"), vec![cout], b));
-        }
+        let decoder = DecoderDef::new(chw, CH, LAYERS, cfg.latent)?;
+        specs.extend(decoder.specs());
         let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0x5641_455f_494e_4954);
         let params = VarGroup::init("vae", specs, &mut rng)?;
         let opt = Adam::new(
@@ -297,7 +290,7 @@ impl Vae {
         Ok(Self {
             chw,
             latent: cfg.latent,
-            sizes,
+            decoder,
             params,
             opt,
             rng,
@@ -346,27 +339,7 @@ impl Vae {
 
     /// The decoder before its final sigmoid: logits `[n, c, h, w]` of latent codes `z`.
     fn decode_logits(&self, p: &[Tensor], z: &Tensor) -> candle_core::Result<Tensor> {
-        let k = 2 * LAYERS + 4;
-        let n = z.dim(0)?;
-        let (h4, w4) = {
-            let (h, w) = self.sizes[LAYERS - 1];
-            (out_dim(h), out_dim(w))
-        };
-        let mut x = linear(z, &p[k], &p[k + 1])?
-            .relu()?
-            .reshape((n, CH, h4, w4))?;
-        for l in 0..LAYERS {
-            let (h, w) = self.sizes[LAYERS - 1 - l];
-            let last = l + 1 == LAYERS;
-            let spec = Spec {
-                input: if l == 0 { Order::Nchw } else { Order::Nhwc },
-                output: if last { Order::Nchw } else { Order::Nhwc },
-                relu: !last,
-            };
-            let (w_, b_) = (&p[k + 2 + 2 * l], &p[k + 3 + 2 * l]);
-            x = conv_transpose3x3s2_with(&x, w_, b_, mirror_padding(h, w), spec)?;
-        }
-        Ok(x)
+        self.decoder.logits(&p[2 * LAYERS + 4..], z)
     }
 
     /// The latent means of `frames` (u8 HWC, as the camera sends them), one `Vec` per frame.

@@ -250,6 +250,7 @@ impl VaePolicy {
                     actor_loss: None,
                     actor_grad_norm: None,
                     actor_pre_tanh_abs: None,
+                    recon_loss: None,
                 })
             })?;
             self.rounds += 1;
