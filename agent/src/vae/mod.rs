@@ -102,6 +102,14 @@ pub struct VaeConfig {
     /// Optimisation steps of the latent DDPG after each training episode (`null`:
     /// `learner.optimise_steps`).
     pub ddpg_optimise_steps: Option<u32>,
+    /// The latent DDPG's discount factor (default 0.9, the paper's; `null`:
+    /// `learner.gamma`, 0.98). Why not the pixel learner's 0.98: on the VAE's latent it was
+    /// worse. `l2d run --state vae --tasks "train*10,test"`, seeds 1–5: with 0.98 one seed
+    /// drove the route clean (125.0, 3.7, clean, 27.8, 3.5 m per disengagement), with 0.9 two
+    /// (clean, 7.1, 16.7, 6.9, clean); in `l2d eval` (seeds 1–3, up to 30 episodes) 0.98
+    /// solved seed 1 after 12 episodes and left seed 2 at 2.4 m per disengagement after 30,
+    /// 0.9 solved seed 1 after 10 and left seed 2 at 13.2.
+    pub gamma: Option<f32>,
 }
 
 impl Default for VaeConfig {
@@ -120,6 +128,7 @@ impl Default for VaeConfig {
             hidden: None,
             layer_norm: None,
             ddpg_optimise_steps: None,
+            gamma: Some(0.9),
         }
     }
 }
@@ -146,6 +155,9 @@ impl VaeConfig {
         }
         if let Some(v) = self.ddpg_optimise_steps {
             c.optimise_steps = v;
+        }
+        if let Some(v) = self.gamma {
+            c.gamma = v;
         }
         c.exploration_episodes = c.exploration_episodes.max(self.train_episodes);
         c
@@ -657,6 +669,22 @@ mod tests {
         assert!((l.kl - 0.5).abs() < 1e-6);
         let total = l.loss.to_scalar::<f32>().unwrap();
         assert!((total - (3.0 + 2.0 * 0.5)).abs() < 1e-5, "{total}");
+    }
+
+    #[test]
+    fn the_latent_ddpg_takes_the_overrides_and_the_learner_otherwise() {
+        let base = crate::LearnerConfig::default();
+        let c = VaeConfig::default().learner_config(&base);
+        assert_eq!((c.gamma, base.gamma), (0.9, 0.98));
+        assert_eq!(c.exploration_episodes, 5);
+        assert_eq!(c.optimise_steps, base.optimise_steps);
+        let c = VaeConfig {
+            gamma: None,
+            ddpg_optimise_steps: Some(7),
+            ..VaeConfig::default()
+        }
+        .learner_config(&base);
+        assert_eq!((c.gamma, c.optimise_steps), (0.98, 7));
     }
 
     fn small() -> VaeConfig {
