@@ -84,6 +84,10 @@ pub enum ExplorationPolicy {
 
 /// Every hyperparameter of the learner. Defaults are the paper's (section IV-A) where it
 /// gives one; the rest are marked with their source.
+///
+/// The measurements quoted at a field were taken with the other defaults of their time: all
+/// but `gamma`'s, `optimise_steps`' second and `aux_recon_lr`'s with γ 0.9, the default before
+/// 2026-12-12.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LearnerConfig {
