@@ -1,14 +1,16 @@
 //! The learner: DDPG (Lillicrap et al.) as the paper's section III-B sets it up — actor and
 //! critic sharing one encoder, target networks, prioritised replay with new samples drawn
 //! first, Ornstein-Uhlenbeck exploration with a noise half-life — plus the options the
-//! literature recommends for pixels (LayerNorm, DrQ shifts, TD3), each off by default.
+//! literature recommends for pixels (LayerNorm, DrQ shifts, TD3: on by default, each
+//! measured at its [`LearnerConfig`] field; a SAC-AE reconstruction loss: off).
 //!
 //! # Who trains the shared encoder
 //! The critic's loss only (as in SAC-AE and DrQ): the actor reads the encoder's features
 //! detached, so the policy gradient never moves the encoder. The features of a batch are
 //! computed once per step, before the critic update, and reused (detached) for the actor
 //! update, as DrQ-v2 does. The target networks have their own copy of the encoder, updated
-//! by the same soft update as the heads.
+//! by the same soft update as the heads. With `aux_recon_lr` > 0 (off by default) a
+//! reconstruction loss trains the encoder too (SAC-AE), with its own Adam.
 //!
 //! # One optimisation step
 //! 1. Draw a batch (never-sampled transitions first, then by priority; see [`crate::replay`])
@@ -17,7 +19,9 @@
 //!    the smaller of two target critics, at a target action with clipped Gaussian noise).
 //! 3. Critic loss `mean(w · (Q(s, a) − y)²)` with the importance-sampling weights `w`;
 //!    clip the gradient of encoder + critic(s) to a global norm of `grad_clip`; Adam.
-//! 4. Priorities of the batch from `|Q(s, a) − y|` of the first critic.
+//! 4. Priorities of the batch from `|Q(s, a) − y|` of the first critic. With
+//!    `aux_recon_lr` > 0: the decoder reconstructs the batch's (shifted) observations from
+//!    the same features; the summed squared error trains decoder and encoder (Adam, no clip).
 //! 5. Every `policy_delay` steps: actor loss `−mean(Q(s, π(s)))` on the detached features
 //!    and the freshly updated critic; clip the actor's gradient; Adam; soft-update every
 //!    target network by `tau`.
