@@ -220,7 +220,8 @@ pub fn run_bench(args: &BenchArgs, cfg: &Config) -> anyhow::Result<()> {
     if want("optimise") {
         // The paper's DDPG (one critic, no LayerNorm, no shifts: the network and step that
         // `shared/bench/torch_ddpg.py` runs), then the learner as configured (`--set
-        // learner.…`; by default TD3's twin critics, LayerNorm and shifted images).
+        // learner.…`; by default TD3's twin critics, LayerNorm, shifted images, FC 64 heads
+        // and the actor every second step).
         let paper = l2d_agent::bench::paper_ddpg(&cfg.learner);
         let runs = [("", paper.clone()), ("_configured", cfg.learner.clone())];
         for (suffix, learner) in runs {

@@ -1,4 +1,4 @@
-//! Measured figures of the learner with the paper's network and defaults: replay memory,
+//! Measured figures of the learner with the default settings: replay memory,
 //! the cost of an undo snapshot across a training task, 250 optimisation steps, and actor
 //! inference at batch 1. Synthetic frames; the numbers do not depend on their content.
 //!

@@ -7,8 +7,11 @@
 //! the same frames.
 //!
 //! `cargo run --release -p l2d-agent --example vision_probe -- [--frames 750]
-//!  [--shifts both|vertical|none] [--weather clear] [--pitch DEG] [--hfov DEG]` (the camera's
-//!  downward pitch and horizontal field of view, default 18° and 80°)
+//!  [--shifts both|vertical|none] [--weather clear] [--pitch DEG] [--hfov DEG] [--jitter J]
+//!  [--layers 4] [--features flat|keypoints|both]` (the camera's downward pitch and
+//!  horizontal field of view, default 18° and 80°; brightness and contrast jitter; conv
+//!  layers; what the head reads: the flattened features with LayerNorm, a spatial softmax's
+//!  expected x, y per channel, or both without LayerNorm)
 
 use anyhow::{Context, Result, bail};
 use candle_core::{Device, Tensor};
@@ -61,6 +64,7 @@ fn main() -> Result<()> {
     let (mut n, mut shifts, mut sim) = (750usize, "vertical".to_string(), SimConfig::default());
     let mut cam = CameraConfig::default();
     let mut jitter = 0.0f32;
+    let (mut layers, mut features) = (4usize, "flat".to_string());
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         let mut val = || args.next().context("missing value");
@@ -71,6 +75,8 @@ fn main() -> Result<()> {
             "--pitch" => cam.pitch_deg = val()?.parse()?,
             "--hfov" => cam.hfov_deg = val()?.parse()?,
             "--jitter" => jitter = val()?.parse()?,
+            "--layers" => layers = val()?.parse()?,
+            "--features" => features = val()?,
             _ => bail!("unknown argument {a}"),
         }
     }
@@ -89,12 +95,50 @@ fn main() -> Result<()> {
         kind: EncoderKind::Conv {
             chw: CHW,
             channels: 16,
-            layers: 4,
+            layers,
         },
-        layer_norm: true,
+        layer_norm: features == "flat",
+    };
+    let (fh, fw) = {
+        let (mut h, mut w) = (CHW.1, CHW.2);
+        for _ in 0..layers {
+            (h, w) = ((h - 3) / 2 + 1, (w - 3) / 2 + 1);
+        }
+        (h, w)
+    };
+    // keypoints: a spatial softmax per channel, then the expected (x, y) in [-1, 1]
+    let grid = {
+        let mut g = vec![];
+        for i in 0..fh * fw {
+            let (y, x) = (i / fw, i % fw);
+            g.push(2.0 * x as f32 / (fw - 1).max(1) as f32 - 1.0);
+            g.push(2.0 * y as f32 / (fh - 1).max(1) as f32 - 1.0);
+        }
+        Tensor::from_vec(g, (fh * fw, 2), &Device::Cpu)?
+    };
+    let feats = |f: Tensor| -> Result<Tensor> {
+        match features.as_str() {
+            "flat" => Ok(f),
+            "keypoints" => {
+                let n = f.dim(0)?;
+                let sm = candle_nn::ops::softmax_last_dim(&f.reshape((n * 16, fh * fw))?)?;
+                Ok(sm.matmul(&grid)?.reshape((n, 32))?)
+            }
+            "both" => {
+                let n = f.dim(0)?;
+                let sm = candle_nn::ops::softmax_last_dim(&f.reshape((n * 16, fh * fw))?)?;
+                let kp = sm.matmul(&grid)?.reshape((n, 32))?;
+                Ok(Tensor::cat(&[&f, &kp], 1)?)
+            }
+            s => bail!("--features is flat, keypoints or both, not {s}"),
+        }
     };
     let head = HeadDef {
-        input: enc.out_dim(),
+        input: match features.as_str() {
+            "keypoints" => 32,
+            "both" => enc.out_dim() + 32,
+            _ => enc.out_dim(),
+        },
         hidden: 8,
         output: 2,
         final_init: 3e-3,
@@ -114,7 +158,7 @@ fn main() -> Result<()> {
         let refs: Vec<&[u8]> = frames.iter().map(|f| &f[..]).collect();
         let x = images(&refs, CHW, 0, &[])?;
         let p = head
-            .forward(&gh.detached(), &enc.forward(&ge.detached(), &x)?)?
+            .forward(&gh.detached(), &feats(enc.forward(&ge.detached(), &x)?)?)?
             .to_vec2::<f32>()?;
         Ok([0, 1].map(|k| {
             let m = y.iter().map(|v| v[k]).sum::<f32>() / y.len() as f32;
@@ -124,7 +168,7 @@ fn main() -> Result<()> {
         }))
     };
     println!(
-        "{} training frames, 1000 test frames, shifts {shifts}",
+        "{} training frames, 1000 test frames, shifts {shifts}, {layers} layers, features {features}",
         tf.len()
     );
     for step in 0..=STEPS {
@@ -152,7 +196,7 @@ fn main() -> Result<()> {
         }
         let y: Vec<f32> = idx.iter().flat_map(|&i| ty[i]).collect();
         let y = Tensor::from_vec(y, (64, 2), &Device::Cpu)?;
-        let p = head.forward(&gh.tracked(), &enc.forward(&ge.tracked(), &x)?)?;
+        let p = head.forward(&gh.tracked(), &feats(enc.forward(&ge.tracked(), &x)?)?)?;
         let loss = (p - y)?.sqr()?.mean_all()?;
         opt.step(&loss.backward()?, Some(0.005))?;
     }

@@ -1,8 +1,9 @@
 //! The learner: DDPG (Lillicrap et al.) as the paper's section III-B sets it up — actor and
 //! critic sharing one encoder, target networks, prioritised replay with new samples drawn
 //! first, Ornstein-Uhlenbeck exploration with a noise half-life — plus the options the
-//! literature recommends for pixels (LayerNorm, DrQ shifts, TD3: on by default, each
-//! measured at its [`LearnerConfig`] field; a SAC-AE reconstruction loss: off).
+//! literature recommends for pixels (LayerNorm, DrQ shifts, TD3 with its delayed actor
+//! updates, heads of 64 units instead of the paper's 8: on by default, each measured at its
+//! [`LearnerConfig`] field; a SAC-AE reconstruction loss: off).
 //!
 //! # Who trains the shared encoder
 //! The critic's loss only (as in SAC-AE and DrQ): the actor reads the encoder's features
@@ -40,7 +41,8 @@
 //! bit-identical. The replay part is copy-on-write ([`crate::replay`]), so a snapshot does
 //! not copy the buffer. It costs:
 //! - the networks, copied: weights, targets and both Adam moments, 16 bytes per parameter
-//!   (156,848 bytes for the paper's network at 3×64×64, 9,803 parameters);
+//!   (156,848 bytes for the paper's network at 3×64×64, 9,803 parameters; 582,976 bytes,
+//!   36,436 parameters, for the default one: FC 64 heads, twin critics, LayerNorm);
 //! - the replay's pointer tables, counters and never-sampled queue (16 KB at the default
 //!   capacity, plus 4 bytes per never-sampled transition);
 //! - then, while the snapshot is kept, the replay chunks (≤ 128 KB each) the live buffer
@@ -99,8 +101,9 @@ pub struct LearnerConfig {
     /// 0.9 looks about 10 steps (under 2 m at 6.5 km/h) ahead, so a disengagement lowers the
     /// value of only the last metre or two before it and the critic barely ranks steering.
     /// Truth-state proxy (`cargo run --release -p l2d-agent --example drive_diag -- --truth
-    /// --seed N --episodes 10 --learner '{"mlp_encoder":[64],"layer_norm":false,"gamma":G}'`,
-    /// the other settings the defaults), seeds 1–10, test route driven without
+    /// --seed N --episodes 10 --learner
+    /// '{"mlp_encoder":[64],"layer_norm":false,"hidden":8,"policy_delay":1,"gamma":G}'`, the
+    /// other settings the defaults), seeds 1–10, test route driven without
     /// disengagement: γ 0.9 on 4 of 10, 0.95 on 8, 0.98 on 10, 0.99 on 9. From pixels
     /// (`benches/learning.sh 1 2 3 4 5`), seeds that drove the route clean after 10 / 20 /
     /// 30 episodes: 0 / 0 / 0 of 5 with 0.9, 0 / 2 / 3 of 5 with 0.98 (mean metres per
@@ -168,7 +171,14 @@ pub struct LearnerConfig {
     /// Vector observations only: hidden layer sizes of the MLP encoder (empty: the heads
     /// read the observation itself).
     pub mlp_encoder: Vec<usize>,
-    /// Hidden units of the actor's and the critic's fully connected layer (paper: 8).
+    /// Hidden units of the actor's and the critic's fully connected layer (paper: 8;
+    /// default 64). Why: with 8 units the heads could not tell states apart from the
+    /// encoder's 144 features after 10 episodes. From pixels, 10 training episodes
+    /// (`benches/learning.sh` with `L2D_BENCH_ROUNDS=1`, 500 steps, γ 0.98, policy delay 1),
+    /// seeds that drove the 250 m test route without disengagement: 8 units 0 of 5 (seeds
+    /// 1–5), 16 units 1 of 5, 32 units 5 of 10 (seeds 1–10), 64 units 9 of 20 (seeds 1–20),
+    /// 128 units 2 of 5; with `policy_delay` 2 (the default now), 32 units 5 of 10 and 64
+    /// units 12 of 20. The figures quoted at the other fields were measured with 8.
     pub hidden: usize,
     /// Bound of the uniform initialisation of the heads' output layers (Lillicrap et al.:
     /// 3e-3).
@@ -208,8 +218,11 @@ pub struct LearnerConfig {
     /// TD3 target policy smoothing: the noise is clipped to ± this.
     pub target_noise_clip: f32,
     /// Update the actor and the targets every this many critic updates (DDPG: 1; the TD3
-    /// paper: 2, which `td3` does not imply — on Pendulum within 20,000 steps, seed 0, TD3
-    /// with delay 2 did not learn (−1500) while delay 1 reached −167).
+    /// paper: 2, which `td3` does not imply; default 2). From pixels with 64 hidden units
+    /// (see `hidden`), seeds 1–20 clean after 10 episodes: delay 1 on 9, delay 2 on 12
+    /// (mean metres per disengagement 130.5 and 158.1). On Pendulum within 20,000 steps, seed
+    /// 0, TD3 with delay 2 did not learn (−1500) while delay 1 reached −167, so the pendulum
+    /// example sets 1.
     pub policy_delay: u32,
     /// Weight λ of a penalty `λ·mean(u²)` on the actor's pre-tanh outputs `u`, added to the
     /// actor loss (as OpenAI Baselines' DDPG/HER `action_l2`; 0: off, the paper; default
@@ -261,7 +274,7 @@ impl Default for LearnerConfig {
             conv_channels: 16,
             conv_layers: 4,
             mlp_encoder: vec![],
-            hidden: 8,
+            hidden: 64,
             final_init: 3e-3,
             layer_norm: true,
             augment_pad: 4,
@@ -269,7 +282,7 @@ impl Default for LearnerConfig {
             td3: true,
             target_noise: 0.2,
             target_noise_clip: 0.5,
-            policy_delay: 1,
+            policy_delay: 2,
             actor_pre_tanh_l2: 0.3,
             aux_recon_lr: 0.0,
         }

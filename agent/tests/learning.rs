@@ -103,6 +103,10 @@ fn ten_training_episodes_drive_further_than_the_zero_policy() {
         // The LayerNorm is for the conv encoder's features; on these 64 MLP features it
         // hurt (truth-state proxy, seeds 1–5: 2 of 5 drove the route with it, 4 without).
         layer_norm: false,
+        // The truth-state figures (README, `LearnerConfig::gamma`) were measured with the
+        // paper's 8 hidden units and no policy delay.
+        hidden: 8,
+        policy_delay: 1,
         ..LearnerConfig::default()
     };
     let spec = ObsSpec {

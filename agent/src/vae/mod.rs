@@ -95,7 +95,9 @@ pub struct VaeConfig {
     /// Hidden layers of the MLP the latent DDPG puts before its heads (`null`:
     /// `learner.mlp_encoder`, by default none: the heads read latent ‖ speed ‖ steering).
     pub mlp_encoder: Option<Vec<usize>>,
-    /// Hidden units of the latent DDPG's heads (`null`: `learner.hidden`, the paper's 8).
+    /// Hidden units of the latent DDPG's heads (default 8, the paper's; `null`:
+    /// `learner.hidden`, 64). The pixel learner's 64 were measured on its conv features, not
+    /// on the latent; with 8 the VAE's figures in the README stand as measured.
     pub hidden: Option<usize>,
     /// LayerNorm on the latent DDPG's encoder output (`null`: `learner.layer_norm`).
     pub layer_norm: Option<bool>,
@@ -110,6 +112,9 @@ pub struct VaeConfig {
     /// solved seed 1 after 12 episodes and left seed 2 at 2.4 m per disengagement after 30,
     /// 0.9 solved seed 1 after 10 and left seed 2 at 13.2.
     pub gamma: Option<f32>,
+    /// The latent DDPG's actor update interval (default 1, DDPG's; `null`:
+    /// `learner.policy_delay`, 2). Kept at 1 for the same reason as `hidden`.
+    pub policy_delay: Option<u32>,
 }
 
 impl Default for VaeConfig {
@@ -125,10 +130,11 @@ impl Default for VaeConfig {
             actor_lr: None,
             critic_lr: None,
             mlp_encoder: None,
-            hidden: None,
+            hidden: Some(8),
             layer_norm: None,
             ddpg_optimise_steps: None,
             gamma: Some(0.9),
+            policy_delay: Some(1),
         }
     }
 }
@@ -158,6 +164,9 @@ impl VaeConfig {
         }
         if let Some(v) = self.gamma {
             c.gamma = v;
+        }
+        if let Some(v) = self.policy_delay {
+            c.policy_delay = v;
         }
         c.exploration_episodes = c.exploration_episodes.max(self.train_episodes);
         c
@@ -676,15 +685,20 @@ mod tests {
         let base = crate::LearnerConfig::default();
         let c = VaeConfig::default().learner_config(&base);
         assert_eq!((c.gamma, base.gamma), (0.9, 0.98));
+        assert_eq!((c.hidden, base.hidden), (8, 64));
+        assert_eq!((c.policy_delay, base.policy_delay), (1, 2));
         assert_eq!(c.exploration_episodes, 5);
         assert_eq!(c.optimise_steps, base.optimise_steps);
         let c = VaeConfig {
             gamma: None,
+            hidden: None,
+            policy_delay: None,
             ddpg_optimise_steps: Some(7),
             ..VaeConfig::default()
         }
         .learner_config(&base);
         assert_eq!((c.gamma, c.optimise_steps), (0.98, 7));
+        assert_eq!((c.hidden, c.policy_delay), (64, 2));
     }
 
     fn small() -> VaeConfig {
