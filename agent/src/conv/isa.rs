@@ -3,8 +3,8 @@
 //! build needs no `-C target-cpu` and runs anywhere; this module picks one at run time.
 
 use super::kern::{self, DxOut, Geom, InKind};
+use std::cell::Cell;
 use std::sync::OnceLock;
-use std::sync::atomic::{AtomicU8, Ordering};
 
 /// An instruction set the kernels are compiled for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -17,7 +17,12 @@ pub enum Isa {
     Portable,
 }
 
-static FORCED: AtomicU8 = AtomicU8::new(0);
+thread_local! {
+    /// The forced ISA of this thread (0: none). Per thread, not global: every op reads it on
+    /// the thread that calls it, before it fans out to rayon, so a test that forces one ISA
+    /// cannot change the bits of a test running beside it.
+    static FORCED: Cell<u8> = const { Cell::new(0) };
+}
 
 /// What this CPU supports best.
 pub fn detected() -> Isa {
@@ -38,7 +43,7 @@ pub fn detected() -> Isa {
 
 /// The instruction set the kernels use now: [`detected`] unless [`force`]d.
 pub fn current() -> Isa {
-    match FORCED.load(Ordering::Relaxed) {
+    match FORCED.with(Cell::get) {
         1 => Isa::Avx512,
         2 => Isa::Avx2,
         3 => Isa::Portable,
@@ -46,7 +51,8 @@ pub fn current() -> Isa {
     }
 }
 
-/// Forces an instruction set (for tests and comparisons), or back to detection with `None`.
+/// Forces an instruction set on the calling thread (for tests and comparisons; the ops it
+/// calls use it, whatever rayon thread runs their chunks), or back to detection with `None`.
 /// Forcing one the CPU lacks falls back to what [`detected`] allows.
 pub fn force(isa: Option<Isa>) {
     let v = match isa {
@@ -56,7 +62,7 @@ pub fn force(isa: Option<Isa>) {
         Some(Isa::Avx2) => 2,
         Some(Isa::Portable) => 3,
     };
-    FORCED.store(v, Ordering::Relaxed);
+    FORCED.with(|f| f.set(v));
 }
 
 fn supported(i: Isa) -> bool {

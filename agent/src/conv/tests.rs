@@ -69,8 +69,8 @@ fn isas() -> Vec<Isa> {
     v
 }
 
-// Tests that force an ISA must not run concurrently with each other.
-static ISA_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+// Forcing an ISA holds for the calling thread only (see `isa::force`), so these tests run
+// beside each other and beside the learner's bit-exactness tests.
 
 /// The layer shapes of the paper's encoder on a c×h×w image: (c_in, h, w) of each layer.
 fn layer_shapes(c: usize, mut h: usize, mut w: usize) -> Vec<(usize, usize, usize)> {
@@ -167,7 +167,6 @@ fn check_layer(seed: u64, n: usize, c: usize, h: usize, w: usize, spec: Spec, ne
 
 #[test]
 fn every_layer_matches_candle_conv2d() {
-    let _g = ISA_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     for isa in isas() {
         force_isa(Some(isa));
         for (c0, h0, w0) in [(3, 64, 64), (3, 37, 53)] {
@@ -192,7 +191,6 @@ fn every_layer_matches_candle_conv2d() {
 
 #[test]
 fn orders_relu_and_odd_sizes_match() {
-    let _g = ISA_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     for isa in isas() {
         force_isa(Some(isa));
         for (c, h, w) in [(16, 3, 3), (16, 4, 5), (3, 9, 8), (1, 11, 7), (5, 6, 13)] {
@@ -224,7 +222,6 @@ fn orders_relu_and_odd_sizes_match() {
 
 #[test]
 fn stack_matches_candle_encoder() {
-    let _g = ISA_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     for isa in isas() {
         force_isa(Some(isa));
         for (c, h, w) in [(3, 64, 64), (3, 37, 53), (1, 31, 40)] {
@@ -505,7 +502,6 @@ fn check_transpose(
 
 #[test]
 fn transpose_matches_candle_conv_transpose2d() {
-    let _g = ISA_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     for isa in isas() {
         force_isa(Some(isa));
         // the mirrors of the encoder's layers at 3×64×64 and 3×37×53, batch 1 and 64
@@ -620,7 +616,6 @@ fn results_do_not_depend_on_the_thread_count() {
             out
         })
     };
-    let _g = ISA_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let one = run(1);
     assert_eq!(one, run(2));
     assert_eq!(one, run(3));
