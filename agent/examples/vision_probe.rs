@@ -31,6 +31,7 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 const CHW: (usize, usize, usize) = (3, 64, 64);
 const STEPS: u32 = 4000;
+const CHANNELS: usize = 16;
 
 /// Frames and their labels (lateral offset / 1.5 m, heading error / 0.6 rad).
 type Data = (Vec<Vec<u8>>, Vec<[f32; 2]>);
@@ -94,18 +95,13 @@ fn main() -> Result<()> {
     let enc = EncoderDef {
         kind: EncoderKind::Conv {
             chw: CHW,
-            channels: 16,
+            channels: CHANNELS,
             layers,
         },
         layer_norm: features == "flat",
     };
-    let (fh, fw) = {
-        let (mut h, mut w) = (CHW.1, CHW.2);
-        for _ in 0..layers {
-            (h, w) = ((h - 3) / 2 + 1, (w - 3) / 2 + 1);
-        }
-        (h, w)
-    };
+    let size = |n: usize| (0..layers).fold(n, |n, _| l2d_agent::conv::out_dim(n));
+    let (fh, fw) = (size(CHW.1), size(CHW.2));
     // keypoints: a spatial softmax per channel, then the expected (x, y) in [-1, 1]
     let grid = {
         let mut g = vec![];
@@ -116,28 +112,24 @@ fn main() -> Result<()> {
         }
         Tensor::from_vec(g, (fh * fw, 2), &Device::Cpu)?
     };
+    let keypoints = |f: &Tensor| -> Result<Tensor> {
+        let n = f.dim(0)?;
+        let sm = candle_nn::ops::softmax_last_dim(&f.reshape((n * CHANNELS, fh * fw))?)?;
+        Ok(sm.matmul(&grid)?.reshape((n, 2 * CHANNELS))?)
+    };
     let feats = |f: Tensor| -> Result<Tensor> {
-        match features.as_str() {
-            "flat" => Ok(f),
-            "keypoints" => {
-                let n = f.dim(0)?;
-                let sm = candle_nn::ops::softmax_last_dim(&f.reshape((n * 16, fh * fw))?)?;
-                Ok(sm.matmul(&grid)?.reshape((n, 32))?)
-            }
-            "both" => {
-                let n = f.dim(0)?;
-                let sm = candle_nn::ops::softmax_last_dim(&f.reshape((n * 16, fh * fw))?)?;
-                let kp = sm.matmul(&grid)?.reshape((n, 32))?;
-                Ok(Tensor::cat(&[&f, &kp], 1)?)
-            }
-            s => bail!("--features is flat, keypoints or both, not {s}"),
-        }
+        Ok(match features.as_str() {
+            "keypoints" => keypoints(&f)?,
+            "both" => Tensor::cat(&[&f, &keypoints(&f)?], 1)?,
+            _ => f,
+        })
     };
     let head = HeadDef {
         input: match features.as_str() {
-            "keypoints" => 32,
-            "both" => enc.out_dim() + 32,
-            _ => enc.out_dim(),
+            "keypoints" => 2 * CHANNELS,
+            "both" => enc.out_dim() + 2 * CHANNELS,
+            "flat" => enc.out_dim(),
+            s => bail!("--features is flat, keypoints or both, not {s}"),
         },
         hidden: 8,
         output: 2,

@@ -59,6 +59,9 @@ fn min_abs(t: &Tensor) -> f32 {
 /// pre-activation is at least this far from zero.
 const TIE: f32 = 1e-6;
 
+/// The ISAs this CPU runs, to force one by one. Forcing holds for the calling thread only
+/// (`isa::force`), so these tests run beside each other and beside the learner's bit-exactness
+/// tests.
 fn isas() -> Vec<Isa> {
     let mut v = vec![Isa::Portable];
     match detected_isa() {
@@ -68,9 +71,6 @@ fn isas() -> Vec<Isa> {
     }
     v
 }
-
-// Forcing an ISA holds for the calling thread only (see `isa::force`), so these tests run
-// beside each other and beside the learner's bit-exactness tests.
 
 /// The layer shapes of the paper's encoder on a c×h×w image: (c_in, h, w) of each layer.
 fn layer_shapes(c: usize, mut h: usize, mut w: usize) -> Vec<(usize, usize, usize)> {
