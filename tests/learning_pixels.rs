@@ -1,13 +1,13 @@
 //! Learning from pixels through the product's own path: `l2d run` with the default config
 //! (DDPG with TD3's critics on the camera frames through the paper's conv encoder) trains for
 //! 20 episodes on seed 1, then drives the 250 m test route; it must average more than twice
-//! the zero policy's metres per disengagement on the same route (measured: one disengagement,
-//! 250.0 m, vs 10.9 m).
+//! the zero policy's metres per disengagement on the same route (measured 2026-12-15, before
+//! the brightness jitter: one disengagement, 250.0 m, vs 10.9 m).
 //!
 //! About a minute on the development machine's 2 cores, so it runs in CI, but only in the
 //! default-features invocation of `.ci/run` (the `camera` feature changes nothing here).
-//! After only 10 episodes the pixel learner is not yet better than the zero policy; see
-//! `benches/learning.sh` and the README. `cargo test -p l2d-agent --test learning` checks
+//! After 10 episodes the route is clean on most seeds but not on all (see
+//! `benches/learning.sh` and the README), so the test trains for 20. `cargo test -p l2d-agent --test learning` checks
 //! the same learner on the true lane pose in seconds.
 
 mod common;

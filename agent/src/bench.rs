@@ -309,14 +309,15 @@ impl Agent {
     }
 }
 
-/// `cfg` turned into the paper's DDPG: one critic, no LayerNorm, no image shifts, no
-/// pre-tanh penalty, FC 8 heads, the actor updated every step (the network and step
+/// `cfg` turned into the paper's DDPG: one critic, no LayerNorm, no image shifts or
+/// brightness jitter, no pre-tanh penalty, FC 8 heads, the actor updated every step (the network and step
 /// `shared/bench/torch_ddpg.py` mirrors); everything else as in `cfg`.
 pub fn paper_ddpg(cfg: &crate::LearnerConfig) -> crate::LearnerConfig {
     crate::LearnerConfig {
         td3: false,
         layer_norm: false,
         augment_pad: 0,
+        augment_brightness: 0.0,
         actor_pre_tanh_l2: 0.0,
         hidden: 8,
         policy_delay: 1,

@@ -15,7 +15,8 @@
 //!
 //! # One optimisation step
 //! 1. Draw a batch (never-sampled transitions first, then by priority; see [`crate::replay`])
-//!    and, with `augment_pad` > 0, shift every observation and next observation at random.
+//!    and, with `augment_pad` > 0, shift every observation and next observation at random;
+//!    with `augment_brightness` > 0, scale each one's brightness by a random factor.
 //! 2. TD target `y = r + γ (1 − done) Q'(s', π'(s'))` from the target networks (with TD3:
 //!    the smaller of two target critics, at a target action with clipped Gaussian noise).
 //! 3. Critic loss `mean(w · (Q(s, a) − y)²)` with the importance-sampling weights `w`;
@@ -117,7 +118,8 @@ pub struct LearnerConfig {
     /// test route without disengagement on 2 of 5 seeds, 500 on 4 of 5, 1000 on 1 of 5 (at
     /// γ 0.9 then); with γ 0.98, seeds 1–10: 250 steps on 4 of 10, 500 and 1000 on 10.
     pub optimise_steps: u32,
-    /// Transitions per optimisation step (paper: 64).
+    /// Transitions per optimisation step (paper: 64). From pixels, seeds 1–10 clean after 10
+    /// episodes: 64 on 7, 128 on 7 (at twice the optimisation time).
     pub batch_size: usize,
     /// Adam learning rate of the actor (not in the paper; Lillicrap et al.: 1e-4).
     pub actor_lr: f64,
@@ -130,7 +132,8 @@ pub struct LearnerConfig {
     /// Adam ε.
     pub adam_eps: f64,
     /// Clip each loss's gradient to this global L2 norm, over the parameters that loss
-    /// trains (paper: 0.005); `null` for no clipping.
+    /// trains (paper: 0.005); `null` for no clipping. From pixels, seeds 1–10 clean after 10
+    /// episodes (`benches/learning.sh`, `L2D_BENCH_ROUNDS=1`): 0.005 on 7, 1.0 on 5, none on 5.
     pub grad_clip: Option<f64>,
     /// Soft target update rate τ: `target ← τ·online + (1 − τ)·target` after each actor
     /// update (not in the paper; TD3 and Stable-Baselines3: 0.005; default 0.05). Why 0.05:
@@ -144,6 +147,7 @@ pub struct LearnerConfig {
     /// episode). Memory: see `l2d_agent::replay`.
     pub replay_capacity: usize,
     /// Priority exponent α: `p = (|δ| + ε)^α` (Schaul et al.: 0.6; 0 is uniform replay).
+    /// From pixels, seeds 1–10 clean after 10 episodes: 0.6 on 7, uniform on 6.
     pub per_alpha: f64,
     /// Importance-sampling exponent β at the start (Schaul et al.: 0.4).
     pub per_beta: f64,
@@ -158,9 +162,12 @@ pub struct LearnerConfig {
     /// OU mean μ.
     pub ou_mu: f32,
     /// Training episodes over which the noise scale halves (paper: 250); 0 keeps it at 1.
+    /// From pixels, seeds 1–10 clean after 10 episodes: 250 on 7, 15 on 4, 10 on 8, 5 on 5
+    /// (on seeds 11–20: 250 on 5, 10 on 3), so no clear gain from less noise late.
     pub noise_half_life: f32,
     /// Training episodes of pure exploration before optimisation starts (not in the paper
-    /// for pixels; it trains its VAE on 5).
+    /// for pixels; it trains its VAE on 5). From pixels, seeds 1–20 clean after 10 episodes:
+    /// 1 on 12, 2 on 12.
     pub exploration_episodes: u32,
     /// How the pure exploration episodes act.
     pub exploration: ExplorationPolicy,
@@ -206,6 +213,19 @@ pub struct LearnerConfig {
     /// none. `benches/learning.sh`, 10 episodes, mean metres per disengagement over 5 seeds:
     /// 12.2 both ways, 16.0 vertical only (the zero policy: 13.7).
     pub augment_horizontal: bool,
+    /// Brightness augmentation: every image of a batch (observation and next observation
+    /// apart) is multiplied by its own factor drawn uniformly from `[1 − b, 1 + b]`, after
+    /// the shift (0: off, the paper; default 0.2). Test drives and the policy see the frames
+    /// as they are. Why: in 10 episodes the encoder sees a few hundred metres of 10 roads
+    /// under different lights; varying the light of each frame asks it to read the lane
+    /// rather than the brightness. From pixels, 10 training episodes (`benches/learning.sh`,
+    /// `L2D_BENCH_ROUNDS=1`), seeds that drove the 250 m test route clean: off on 12 of seeds
+    /// 1–20 (7 of 1–10, 5 of 11–20; mean 158.1 m per disengagement), 0.2 on 14 (9 and 5;
+    /// mean 207.7; seeds 1–10 were where it was chosen, on 11–20 it raised the mean from
+    /// 133.7 to 188.5 m with the same count). The vision probe's brightness-and-contrast
+    /// jitter (`vision_probe --jitter 0.2|0.4`) raised the encoder's held-out heading R² from
+    /// 0.70 to 0.74–0.76.
+    pub augment_brightness: f32,
     /// TD3 (Fujimoto et al.): two critics with the clipped double-Q target and target
     /// policy smoothing (off in the paper; on by default). Why: with DDPG's single critic
     /// the critic was nearly linear in steering with a slope of one sign for every state,
@@ -279,6 +299,7 @@ impl Default for LearnerConfig {
             layer_norm: true,
             augment_pad: 4,
             augment_horizontal: false,
+            augment_brightness: 0.2,
             td3: true,
             target_noise: 0.2,
             target_noise_clip: 0.5,
@@ -546,6 +567,11 @@ impl Learner {
         ensure!(cfg.batch_size > 0, "batch_size must be at least 1");
         ensure!(cfg.hidden > 0, "hidden must be at least 1");
         ensure!(cfg.policy_delay > 0, "policy_delay must be at least 1");
+        ensure!(
+            (0.0..1.0).contains(&cfg.augment_brightness),
+            "augment_brightness must be in [0, 1), not {}",
+            cfg.augment_brightness
+        );
         ensure!(
             (0.0..=1.0).contains(&cfg.tau),
             "tau must be in [0, 1], not {}",
@@ -938,10 +964,23 @@ impl Learner {
                 let sh1 = batch::random_shifts(n, pad, side, &mut self.rng_aug);
                 let f0: Vec<&[u8]> = sampled.slots.iter().map(|&s| r.frame(s)).collect();
                 let f1: Vec<&[u8]> = next.iter().map(|&s| r.frame(s)).collect();
-                (
-                    Some(batch::images(&f0, chw, pad, &sh0)?),
-                    Some(batch::images(&f1, chw, pad, &sh1)?),
-                )
+                let (mut i0, mut i1) = (
+                    batch::images(&f0, chw, pad, &sh0)?,
+                    batch::images(&f1, chw, pad, &sh1)?,
+                );
+                let b = self.cfg.augment_brightness;
+                if b > 0.0 {
+                    let mut jitter = |t: Tensor| -> Result<Tensor> {
+                        let k: Vec<f32> = (0..n)
+                            .map(|_| self.rng_aug.random_range(1.0 - b..=1.0 + b))
+                            .collect();
+                        let k = Tensor::from_vec(k, (n, 1, 1, 1), &Device::Cpu)?;
+                        Ok(t.broadcast_mul(&k)?)
+                    };
+                    i0 = jitter(i0)?;
+                    i1 = jitter(i1)?;
+                }
+                (Some(i0), Some(i1))
             }
             None => (None, None),
         };

@@ -493,6 +493,7 @@ fn image_shifts_are_vertical_unless_horizontal_is_asked_for() {
         let cfg = LearnerConfig {
             augment_pad: 4,
             augment_horizontal: horizontal,
+            augment_brightness: 0.0,
             ..small_cfg()
         };
         let mut l = Learner::new(&cfg, image_spec(), 3).unwrap();
@@ -518,6 +519,60 @@ fn image_shifts_are_vertical_unless_horizontal_is_asked_for() {
             assert!(moved > 0.5, "horizontal shifts should move the bars");
         } else {
             assert_eq!(moved, 0.0, "vertical shifts must leave vertical bars alone");
+        }
+    }
+}
+
+/// Brightness jitter scales every image of a batch by its own factor in [1 − b, 1 + b],
+/// observation and next observation apart; with 0 the batch holds the frames as stored.
+#[test]
+fn brightness_jitter_scales_each_image_by_its_own_factor() {
+    for b in [0.0f32, 0.2] {
+        let cfg = LearnerConfig {
+            augment_pad: 0,
+            augment_brightness: b,
+            ..small_cfg()
+        };
+        let mut l = Learner::new(&cfg, image_spec(), 3).unwrap();
+        train_task(&mut l, 0.0);
+        let batch = l.make_batch().unwrap();
+        let stored = |slots: &[usize]| {
+            let frames: Vec<&[u8]> = slots.iter().map(|&s| l.replay.frame(s)).collect();
+            batch::images(&frames, CHW, 0, &[]).unwrap()
+        };
+        let next: Vec<usize> = batch.slots.iter().map(|&s| l.replay.next_slot(s)).collect();
+        let mut factors = vec![];
+        for (img, plain) in [
+            (batch.img.as_ref().unwrap(), stored(&batch.slots)),
+            (batch.next_img.as_ref().unwrap(), stored(&next)),
+        ] {
+            let img = img.flatten_from(1).unwrap().to_vec2::<f32>().unwrap();
+            let plain = plain.flatten_from(1).unwrap().to_vec2::<f32>().unwrap();
+            for (x, p) in img.iter().zip(&plain) {
+                // ToyRoad's frames are dark (20) with a bright bar (up to 250): the ratio
+                // at the brightest value is the factor, and every value has it.
+                let (i, &pmax) = p
+                    .iter()
+                    .enumerate()
+                    .max_by(|a, b| a.1.total_cmp(b.1))
+                    .unwrap();
+                let k = x[i] / pmax;
+                assert!((1.0 - b - 1e-6..=1.0 + b + 1e-6).contains(&k), "factor {k}");
+                for (xv, pv) in x.iter().zip(p) {
+                    assert!((xv - k * pv).abs() < 1e-6, "{xv} is not {k} × {pv}");
+                }
+                factors.push(k);
+            }
+        }
+        let spread = factors.iter().copied().fold(f32::MIN, f32::max)
+            - factors.iter().copied().fold(f32::MAX, f32::min);
+        if b == 0.0 {
+            assert_eq!(spread, 0.0, "no jitter: every factor 1");
+        } else {
+            assert!(
+                spread > 0.1,
+                "jitter should vary the factors, spread {spread}"
+            );
         }
     }
 }
