@@ -310,8 +310,8 @@ impl Agent {
 }
 
 /// `cfg` turned into the paper's DDPG: one critic, no LayerNorm, no image shifts or
-/// brightness jitter, no pre-tanh penalty, FC 8 heads, the actor updated every step (the network and step
-/// `shared/bench/torch_ddpg.py` mirrors); everything else as in `cfg`.
+/// brightness jitter, no pre-tanh penalty, FC 8 heads, the actor updated every step (the
+/// network and step `shared/bench/torch_ddpg.py` mirrors); everything else as in `cfg`.
 pub fn paper_ddpg(cfg: &crate::LearnerConfig) -> crate::LearnerConfig {
     crate::LearnerConfig {
         td3: false,
