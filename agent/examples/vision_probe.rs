@@ -16,7 +16,7 @@
 use anyhow::{Context, Result, bail};
 use candle_core::{Device, Tensor};
 use l2d_agent::LearnerConfig;
-use l2d_agent::batch::{images, random_shifts};
+use l2d_agent::batch::{View, images, random_shifts};
 use l2d_agent::nets::{EncoderDef, EncoderKind, HeadDef, VarGroup};
 use l2d_agent::optim::{Adam, AdamParams};
 use l2d_agent::policy::{ActionScale, Policy, RandomPolicy};
@@ -174,18 +174,17 @@ fn main() -> Result<()> {
         let idx: Vec<usize> = (0..64).map(|_| rng.random_range(0..tf.len())).collect();
         let refs: Vec<&[u8]> = idx.iter().map(|&i| &tf[i][..]).collect();
         let sh = random_shifts(64, pad, horizontal, &mut rng);
-        let mut x = images(&refs, CHW, pad, &sh)?;
+        let mut views = View::zip(64, pad, &sh, &[]);
         if jitter > 0.0 {
             // per frame: contrast 1 ± jitter, brightness ± jitter/2
-            let mut draw = |c: f32| -> Result<Tensor> {
-                let v: Vec<f32> = (0..64)
-                    .map(|_| c + rng.random_range(-jitter..=jitter))
-                    .collect();
-                Ok(Tensor::from_vec(v, (64, 1, 1, 1), &Device::Cpu)?)
-            };
-            let (a, b) = (draw(1.0)?, (draw(0.0)? * 0.5)?);
-            x = x.broadcast_mul(&a)?.broadcast_add(&b)?;
+            let gains: Vec<f32> = (0..64)
+                .map(|_| 1.0 + rng.random_range(-jitter..=jitter))
+                .collect();
+            for (v, k) in views.iter_mut().zip(gains) {
+                (v.gain, v.bias) = (k, rng.random_range(-jitter..=jitter) * 0.5);
+            }
         }
+        let x = images(&refs, CHW, pad, &views)?;
         let y: Vec<f32> = idx.iter().flat_map(|&i| ty[i]).collect();
         let y = Tensor::from_vec(y, (64, 2), &Device::Cpu)?;
         let p = head.forward(&gh.tracked(), &feats(enc.forward(&ge.tracked(), &x)?)?)?;

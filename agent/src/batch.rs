@@ -1,7 +1,8 @@
 //! Turning stored observations into network inputs: u8 HWC frames into f32 NCHW tensors in
 //! [0, 1], with DrQ's random-shift augmentation (Kostrikov et al. 2020: pad by `pad` pixels
 //! replicating the border, crop back at a random offset — done here as one clamped shift
-//! per image, without building the padded image).
+//! per image, without building the padded image) and a per-image tone change (brightness
+//! and contrast jitter), all in the one pass that converts the bytes.
 
 use std::mem::MaybeUninit;
 
@@ -21,13 +22,47 @@ const UNIT: [f32; 256] = {
     t
 };
 
-/// Frames (`h·w·c` bytes each, HWC) as a `[n, c, h, w]` tensor scaled to [0, 1], each
-/// shifted by its `(dy, dx)` in `0..=2·pad` (`shifts` empty: no shift).
+/// How one image of a batch is looked at: where it is cropped and how its tone changes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct View {
+    /// The shift `(dy, dx)`, each in `0..=2·pad` (`(pad, pad)`: none).
+    pub shift: (usize, usize),
+    /// Every value `v / 255` becomes `v / 255 · gain + bias`.
+    pub gain: f32,
+    /// See `gain`.
+    pub bias: f32,
+}
+
+impl View {
+    /// No shift and no tone change.
+    pub fn plain(pad: usize) -> Self {
+        Self {
+            shift: (pad, pad),
+            gain: 1.0,
+            bias: 0.0,
+        }
+    }
+
+    /// `shifts` (or none, if empty) with `gains` (or 1, if empty), `n` views.
+    pub fn zip(n: usize, pad: usize, shifts: &[(usize, usize)], gains: &[f32]) -> Vec<Self> {
+        (0..n)
+            .map(|i| Self {
+                shift: shifts.get(i).copied().unwrap_or((pad, pad)),
+                gain: gains.get(i).copied().unwrap_or(1.0),
+                bias: 0.0,
+            })
+            .collect()
+    }
+}
+
+/// Frames (`h·w·c` bytes each, HWC) as a `[n, c, h, w]` tensor scaled to [0, 1], image `i`
+/// looked at through `views[i]` (`views` empty: [`View::plain`] for all). A plain view gives
+/// exactly `f32::from(v) / 255.0`; a gain `k` (bias 0) exactly that times `k`.
 pub fn images(
     frames: &[&[u8]],
     chw: (usize, usize, usize),
     pad: usize,
-    shifts: &[(usize, usize)],
+    views: &[View],
 ) -> Result<Tensor> {
     let (c, h, w) = chw;
     let len = c * h * w;
@@ -41,8 +76,8 @@ pub fn images(
     // One image per task, on rayon's pool (frames are independent; the result does not
     // depend on the split).
     let one = |(i, dst): (usize, &mut [MaybeUninit<f32>])| {
-        let (dy, dx) = shifts.get(i).copied().unwrap_or((pad, pad));
-        image(frames[i], (c, h, w), pad, (dy, dx), dst);
+        let view = views.get(i).copied().unwrap_or(View::plain(pad));
+        image(frames[i], (c, h, w), pad, view, dst);
     };
     let dst = &mut out.spare_capacity_mut()[..n * len];
     if n == 1 {
@@ -55,10 +90,12 @@ pub fn images(
     Tensor::from_vec(out, (frames.len(), c, h, w), &Device::Cpu)
 }
 
-/// One RGB row (`3·w` bytes) into three plane rows of `w` values, vectorised where the CPU
-/// allows (the same bits either way: the division is exact IEEE arithmetic).
+/// One RGB row (`3·w` bytes) into three plane rows of `w` values, each `v / 255 · gain +
+/// bias`, vectorised where the CPU allows (the same bits either way: each step is exact
+/// IEEE arithmetic, not fused).
 fn rgb_row(
     row: &[u8],
+    tone: (f32, f32),
     r: &mut [MaybeUninit<f32>],
     g: &mut [MaybeUninit<f32>],
     b: &mut [MaybeUninit<f32>],
@@ -66,14 +103,15 @@ fn rgb_row(
     #[inline(always)]
     fn body(
         row: &[u8],
+        (k, o): (f32, f32),
         r: &mut [MaybeUninit<f32>],
         g: &mut [MaybeUninit<f32>],
         b: &mut [MaybeUninit<f32>],
     ) {
         for (((px, r), g), b) in row.as_chunks::<3>().0.iter().zip(r).zip(g).zip(b) {
-            r.write(f32::from(px[0]) / 255.0);
-            g.write(f32::from(px[1]) / 255.0);
-            b.write(f32::from(px[2]) / 255.0);
+            r.write(f32::from(px[0]) / 255.0 * k + o);
+            g.write(f32::from(px[1]) / 255.0 * k + o);
+            b.write(f32::from(px[2]) / 255.0 * k + o);
         }
     }
     #[cfg(target_arch = "x86_64")]
@@ -81,11 +119,12 @@ fn rgb_row(
         #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
         fn wide(
             row: &[u8],
+            tone: (f32, f32),
             r: &mut [MaybeUninit<f32>],
             g: &mut [MaybeUninit<f32>],
             b: &mut [MaybeUninit<f32>],
         ) {
-            body(row, r, g, b)
+            body(row, tone, r, g, b)
         }
         static WIDE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
         if *WIDE.get_or_init(|| {
@@ -94,20 +133,22 @@ fn rgb_row(
                 && is_x86_feature_detected!("avx512vbmi")
         }) {
             // SAFETY: the CPU has the features `wide` is compiled for.
-            return unsafe { wide(row, r, g, b) };
+            return unsafe { wide(row, tone, r, g, b) };
         }
     }
-    body(row, r, g, b)
+    body(row, tone, r, g, b)
 }
 
-/// One HWC frame into its CHW `dst`, shifted by `(dy, dx)` (`(pad, pad)`: no shift).
+/// One HWC frame into its CHW `dst`, looked at through `view`.
 fn image(
     f: &[u8],
     (c, h, w): (usize, usize, usize),
     pad: usize,
-    (dy, dx): (usize, usize),
+    view: View,
     dst: &mut [MaybeUninit<f32>],
 ) {
+    let (dy, dx) = view.shift;
+    let (k, o) = (view.gain, view.bias);
     let plane = h * w;
     let cols: Vec<usize> = (0..w)
         .map(|x| (x + dx).saturating_sub(pad).min(w - 1) * c)
@@ -121,20 +162,20 @@ fn image(
             let (g, b) = rest.split_at_mut(plane);
             let (r, g, b) = (&mut r[..w], &mut g[..w], &mut b[..w]);
             if dx == pad {
-                rgb_row(row, r, g, b);
+                rgb_row(row, (k, o), r, g, b);
             } else {
                 for (((&col, r), g), b) in cols.iter().zip(r).zip(g).zip(b) {
                     let px = &row[col..col + 3];
-                    r.write(UNIT[usize::from(px[0])]);
-                    g.write(UNIT[usize::from(px[1])]);
-                    b.write(UNIT[usize::from(px[2])]);
+                    r.write(UNIT[usize::from(px[0])] * k + o);
+                    g.write(UNIT[usize::from(px[1])] * k + o);
+                    b.write(UNIT[usize::from(px[2])] * k + o);
                 }
             }
         } else {
             for ch in 0..c {
                 let d = &mut dst[ch * plane + y * w..ch * plane + (y + 1) * w];
                 for (d, &col) in d.iter_mut().zip(&cols) {
-                    d.write(UNIT[usize::from(row[col + ch])]);
+                    d.write(UNIT[usize::from(row[col + ch])] * k + o);
                 }
             }
         }
@@ -166,19 +207,16 @@ mod tests {
     use super::*;
 
     /// The definition, one value at a time.
-    fn reference(
-        f: &[u8],
-        (c, h, w): (usize, usize, usize),
-        pad: usize,
-        (dy, dx): (usize, usize),
-    ) -> Vec<f32> {
+    fn reference(f: &[u8], (c, h, w): (usize, usize, usize), pad: usize, v: View) -> Vec<f32> {
+        let (dy, dx) = v.shift;
         let mut out = vec![0f32; c * h * w];
         for y in 0..h {
             let sy = (y + dy).saturating_sub(pad).min(h - 1);
             for x in 0..w {
                 let sx = (x + dx).saturating_sub(pad).min(w - 1);
                 for ch in 0..c {
-                    out[(ch * h + y) * w + x] = f32::from(f[(sy * w + sx) * c + ch]) / 255.0;
+                    let unit = f32::from(f[(sy * w + sx) * c + ch]) / 255.0;
+                    out[(ch * h + y) * w + x] = unit * v.gain + v.bias;
                 }
             }
         }
@@ -189,28 +227,52 @@ mod tests {
     fn batches_match_the_definition_bit_for_bit() {
         let mut rng = rand_pcg::Pcg64Mcg::new(7);
         for (c, h, w, pad) in [(3, 9, 37, 0), (3, 9, 37, 2), (1, 5, 6, 1), (2, 4, 19, 3)] {
-            let frames: Vec<Vec<u8>> = (0..5)
-                .map(|_| (0..c * h * w).map(|_| rng.random::<u8>()).collect())
-                .collect();
-            let refs: Vec<&[u8]> = frames.iter().map(|f| &f[..]).collect();
-            let shifts = random_shifts(5, pad, true, &mut rng);
-            let got = images(&refs, (c, h, w), pad, &shifts).unwrap();
-            assert_eq!(got.dims(), &[5, c, h, w]);
-            let got = got.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            let want: Vec<f32> = frames
-                .iter()
-                .enumerate()
-                .flat_map(|(i, f)| {
-                    reference(
-                        f,
-                        (c, h, w),
-                        pad,
-                        shifts.get(i).copied().unwrap_or((pad, pad)),
-                    )
-                })
-                .collect();
-            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&got), bits(&want), "{c}x{h}x{w} pad {pad}");
+            for tone in [false, true] {
+                let frames: Vec<Vec<u8>> = (0..5)
+                    .map(|_| (0..c * h * w).map(|_| rng.random::<u8>()).collect())
+                    .collect();
+                let refs: Vec<&[u8]> = frames.iter().map(|f| &f[..]).collect();
+                let shifts = random_shifts(5, pad, true, &mut rng);
+                let mut views = View::zip(5, pad, &shifts, &[]);
+                if tone {
+                    for v in &mut views {
+                        (v.gain, v.bias) =
+                            (rng.random_range(0.5..1.5), rng.random_range(-0.2..0.2));
+                    }
+                }
+                let got = images(&refs, (c, h, w), pad, &views).unwrap();
+                assert_eq!(got.dims(), &[5, c, h, w]);
+                let got = got.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                let want: Vec<f32> = frames
+                    .iter()
+                    .zip(&views)
+                    .flat_map(|(f, &v)| reference(f, (c, h, w), pad, v))
+                    .collect();
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&got), bits(&want), "{c}x{h}x{w} pad {pad} tone {tone}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_gain_is_the_plain_image_times_the_gain_bit_for_bit() {
+        // What the learner's brightness jitter relies on: converting with gain k gives the
+        // same bits as converting plainly and multiplying by k afterwards.
+        let f: Vec<u8> = (0..=255).flat_map(|v| [v, 255 - v, v / 2]).collect();
+        let plain = images(&[&f], (3, 16, 16), 0, &[]).unwrap();
+        for k in [0.8f32, 0.93, 1.0, 1.17] {
+            let v = View {
+                gain: k,
+                ..View::plain(0)
+            };
+            let got = images(&[&f], (3, 16, 16), 0, &[v]).unwrap();
+            let kt = Tensor::from_vec(vec![k], (1, 1, 1, 1), &Device::Cpu).unwrap();
+            let want = plain.broadcast_mul(&kt).unwrap();
+            let bits = |t: &Tensor| {
+                let v = t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                v.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+            };
+            assert_eq!(bits(&got), bits(&want), "gain {k}");
         }
     }
 
@@ -241,17 +303,17 @@ mod tests {
         // 1 channel would not be RGB; the layout code is the same for any c.
         let f: Vec<u8> = (0..9).collect(); // 3×3, value = 3y + x
         let at = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let same = at(&images(&[&f], (1, 3, 3), 2, &[(2, 2)]).unwrap());
+        let same = at(&images(&[&f], (1, 3, 3), 2, &View::zip(1, 2, &[(2, 2)], &[])).unwrap());
         assert_eq!(same, (0..9).map(|v| v as f32 / 255.0).collect::<Vec<_>>());
         // dy = 3, dx = 2: each row reads the row below; the last row repeats.
-        let down = at(&images(&[&f], (1, 3, 3), 2, &[(3, 2)]).unwrap());
+        let down = at(&images(&[&f], (1, 3, 3), 2, &View::zip(1, 2, &[(3, 2)], &[])).unwrap());
         let want: Vec<f32> = [3, 4, 5, 6, 7, 8, 6, 7, 8]
             .iter()
             .map(|&v| v as f32 / 255.0)
             .collect();
         assert_eq!(down, want);
         // dx = 0: shift right by 2, the first column repeats.
-        let right = at(&images(&[&f], (1, 3, 3), 2, &[(2, 0)]).unwrap());
+        let right = at(&images(&[&f], (1, 3, 3), 2, &View::zip(1, 2, &[(2, 0)], &[])).unwrap());
         let want: Vec<f32> = [0, 0, 0, 3, 3, 3, 6, 6, 6]
             .iter()
             .map(|&v| v as f32 / 255.0)

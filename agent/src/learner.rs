@@ -962,24 +962,23 @@ impl Learner {
                 let side = self.cfg.augment_horizontal;
                 let sh0 = batch::random_shifts(n, pad, side, &mut self.rng_aug);
                 let sh1 = batch::random_shifts(n, pad, side, &mut self.rng_aug);
+                let b = self.cfg.augment_brightness;
+                let mut gains = || -> Vec<f32> {
+                    if b > 0.0 {
+                        (0..n)
+                            .map(|_| self.rng_aug.random_range(1.0 - b..=1.0 + b))
+                            .collect()
+                    } else {
+                        vec![]
+                    }
+                };
+                let (k0, k1) = (gains(), gains());
                 let f0: Vec<&[u8]> = sampled.slots.iter().map(|&s| r.frame(s)).collect();
                 let f1: Vec<&[u8]> = next.iter().map(|&s| r.frame(s)).collect();
-                let (mut i0, mut i1) = (
-                    batch::images(&f0, chw, pad, &sh0)?,
-                    batch::images(&f1, chw, pad, &sh1)?,
+                let (i0, i1) = (
+                    batch::images(&f0, chw, pad, &batch::View::zip(n, pad, &sh0, &k0))?,
+                    batch::images(&f1, chw, pad, &batch::View::zip(n, pad, &sh1, &k1))?,
                 );
-                let b = self.cfg.augment_brightness;
-                if b > 0.0 {
-                    let mut jitter = |t: Tensor| -> Result<Tensor> {
-                        let k: Vec<f32> = (0..n)
-                            .map(|_| self.rng_aug.random_range(1.0 - b..=1.0 + b))
-                            .collect();
-                        let k = Tensor::from_vec(k, (n, 1, 1, 1), &Device::Cpu)?;
-                        Ok(t.broadcast_mul(&k)?)
-                    };
-                    i0 = jitter(i0)?;
-                    i1 = jitter(i1)?;
-                }
                 (Some(i0), Some(i1))
             }
             None => (None, None),
