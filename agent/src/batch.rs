@@ -90,12 +90,10 @@ pub fn images(
     Tensor::from_vec(out, (frames.len(), c, h, w), &Device::Cpu)
 }
 
-/// One RGB row (`3·w` bytes) into three plane rows of `w` values, each `v / 255 · gain +
-/// bias`, vectorised where the CPU allows (the same bits either way: each step is exact
-/// IEEE arithmetic, not fused).
+/// One RGB row (`3·w` bytes) into three plane rows of `w` values, vectorised where the CPU
+/// allows (the same bits either way: the division is exact IEEE arithmetic).
 fn rgb_row(
     row: &[u8],
-    tone: (f32, f32),
     r: &mut [MaybeUninit<f32>],
     g: &mut [MaybeUninit<f32>],
     b: &mut [MaybeUninit<f32>],
@@ -103,15 +101,14 @@ fn rgb_row(
     #[inline(always)]
     fn body(
         row: &[u8],
-        (k, o): (f32, f32),
         r: &mut [MaybeUninit<f32>],
         g: &mut [MaybeUninit<f32>],
         b: &mut [MaybeUninit<f32>],
     ) {
         for (((px, r), g), b) in row.as_chunks::<3>().0.iter().zip(r).zip(g).zip(b) {
-            r.write(f32::from(px[0]) / 255.0 * k + o);
-            g.write(f32::from(px[1]) / 255.0 * k + o);
-            b.write(f32::from(px[2]) / 255.0 * k + o);
+            r.write(f32::from(px[0]) / 255.0);
+            g.write(f32::from(px[1]) / 255.0);
+            b.write(f32::from(px[2]) / 255.0);
         }
     }
     #[cfg(target_arch = "x86_64")]
@@ -119,12 +116,11 @@ fn rgb_row(
         #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
         fn wide(
             row: &[u8],
-            tone: (f32, f32),
             r: &mut [MaybeUninit<f32>],
             g: &mut [MaybeUninit<f32>],
             b: &mut [MaybeUninit<f32>],
         ) {
-            body(row, tone, r, g, b)
+            body(row, r, g, b)
         }
         static WIDE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
         if *WIDE.get_or_init(|| {
@@ -133,10 +129,10 @@ fn rgb_row(
                 && is_x86_feature_detected!("avx512vbmi")
         }) {
             // SAFETY: the CPU has the features `wide` is compiled for.
-            return unsafe { wide(row, tone, r, g, b) };
+            return unsafe { wide(row, r, g, b) };
         }
     }
-    body(row, tone, r, g, b)
+    body(row, r, g, b)
 }
 
 /// One HWC frame into its CHW `dst`, looked at through `view`.
@@ -148,7 +144,10 @@ fn image(
     dst: &mut [MaybeUninit<f32>],
 ) {
     let (dy, dx) = view.shift;
-    let (k, o) = (view.gain, view.bias);
+    let toned = (view.gain, view.bias) != (1.0, 0.0);
+    // each byte value's result, `v / 255 · gain + bias`: one table lookup per value
+    // (without AVX-512 a lookup is cheaper than the division it replaces)
+    let lut: [f32; 256] = std::array::from_fn(|v| UNIT[v] * view.gain + view.bias);
     let plane = h * w;
     let cols: Vec<usize> = (0..w)
         .map(|x| (x + dx).saturating_sub(pad).min(w - 1) * c)
@@ -161,21 +160,21 @@ fn image(
             let (r, rest) = dst[y * w..].split_at_mut(plane);
             let (g, b) = rest.split_at_mut(plane);
             let (r, g, b) = (&mut r[..w], &mut g[..w], &mut b[..w]);
-            if dx == pad {
-                rgb_row(row, (k, o), r, g, b);
+            if dx == pad && !toned {
+                rgb_row(row, r, g, b);
             } else {
                 for (((&col, r), g), b) in cols.iter().zip(r).zip(g).zip(b) {
                     let px = &row[col..col + 3];
-                    r.write(UNIT[usize::from(px[0])] * k + o);
-                    g.write(UNIT[usize::from(px[1])] * k + o);
-                    b.write(UNIT[usize::from(px[2])] * k + o);
+                    r.write(lut[usize::from(px[0])]);
+                    g.write(lut[usize::from(px[1])]);
+                    b.write(lut[usize::from(px[2])]);
                 }
             }
         } else {
             for ch in 0..c {
                 let d = &mut dst[ch * plane + y * w..ch * plane + (y + 1) * w];
                 for (d, &col) in d.iter_mut().zip(&cols) {
-                    d.write(UNIT[usize::from(row[col + ch])] * k + o);
+                    d.write(lut[usize::from(row[col + ch])]);
                 }
             }
         }
