@@ -1,8 +1,9 @@
 //! Turning stored observations into network inputs: u8 HWC frames into f32 NCHW tensors in
 //! [0, 1], with DrQ's random-shift augmentation (Kostrikov et al. 2020: pad by `pad` pixels
 //! replicating the border, crop back at a random offset — done here as one clamped shift
-//! per image, without building the padded image) and a per-image tone change (brightness
-//! and contrast jitter), all in the one pass that converts the bytes.
+//! per image, without building the padded image) and a per-image tone change (a gain and
+//! a bias: the learner's brightness jitter is a gain), all in the one pass that converts
+//! the bytes.
 
 use std::mem::MaybeUninit;
 
