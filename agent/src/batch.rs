@@ -147,8 +147,15 @@ fn image(
     let (dy, dx) = view.shift;
     let toned = (view.gain, view.bias) != (1.0, 0.0);
     // each byte value's result, `v / 255 · gain + bias`: one table lookup per value
-    // (without AVX-512 a lookup is cheaper than the division it replaces)
-    let lut: [f32; 256] = std::array::from_fn(|v| UNIT[v] * view.gain + view.bias);
+    // (without AVX-512 a lookup is cheaper than the division it replaces); untoned, that
+    // is `UNIT` itself, and the table is not built
+    let toned_lut: [f32; 256];
+    let lut = if toned {
+        toned_lut = std::array::from_fn(|v| UNIT[v] * view.gain + view.bias);
+        &toned_lut
+    } else {
+        &UNIT
+    };
     let plane = h * w;
     let cols: Vec<usize> = (0..w)
         .map(|x| (x + dx).saturating_sub(pad).min(w - 1) * c)
