@@ -8,21 +8,26 @@
 //!
 //! `cargo run --release -p l2d-agent --example vision_probe -- [--frames 750]
 //!  [--shifts both|vertical|none] [--weather clear] [--pitch DEG] [--hfov DEG] [--jitter J]
-//!  [--layers 4] [--features flat|keypoints|both]` (the camera's downward pitch and
-//!  horizontal field of view, default 18° and 80°; brightness and contrast jitter; conv
-//!  layers; what the head reads: the flattened features with LayerNorm, a spatial softmax's
-//!  expected x, y per channel, or both without LayerNorm)
+//!  [--layers 4] [--channels 16] [--features flat|keypoints|both] [--standardize]
+//!  [--grey-world] [--gray] [--mask-top ROWS] [--hold-out WEATHER]` (the camera's downward
+//!  pitch and horizontal field of view, default 18° and 80°; brightness and contrast
+//!  jitter; conv layers and their channels; what the head reads: the flattened features
+//!  with LayerNorm, a spatial softmax's expected x, y per channel, or both without
+//!  LayerNorm; each frame's values mapped to mean 0.5 and standard deviation 0.25; the
+//!  learner's grey-world colour gains (`LearnerConfig::grey_world`); every pixel's colour
+//!  replaced by its grey; the top rows of every frame set to grey 128; training frames in
+//!  the four other weathers, a quarter each, and test frames all in WEATHER)
 
 use anyhow::{Context, Result, bail};
 use candle_core::{Device, Tensor};
 use l2d_agent::LearnerConfig;
-use l2d_agent::batch::{View, images, random_shifts};
+use l2d_agent::batch::{View, grey_world as grey_world_gains, images, random_shifts};
 use l2d_agent::nets::{EncoderDef, EncoderKind, HeadDef, VarGroup};
 use l2d_agent::optim::{Adam, AdamParams};
 use l2d_agent::policy::{ActionScale, Policy, RandomPolicy};
 use l2d_vehicle::camera::CameraConfig;
 use l2d_vehicle::control::ControlConfig;
-use l2d_vehicle::sim::{SimConfig, SimVehicle};
+use l2d_vehicle::sim::{SimConfig, SimVehicle, Weather};
 use l2d_vehicle::{EpisodeKind, Vehicle};
 use rand::{RngExt, SeedableRng};
 
@@ -31,7 +36,6 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 const CHW: (usize, usize, usize) = (3, 64, 64);
 const STEPS: u32 = 4000;
-const CHANNELS: usize = 16;
 
 /// Frames and their labels (lateral offset / 1.5 m, heading error / 0.6 rad).
 type Data = (Vec<Vec<u8>>, Vec<[f32; 2]>);
@@ -61,10 +65,33 @@ fn collect(veh: &mut SimVehicle, pol: &mut Policy, first_road: u64, n: usize) ->
     unreachable!()
 }
 
+/// `view` with the tone that maps the frame's mean to 0.5 and its standard deviation to 0.25.
+fn std_view(frame: &[u8], view: View) -> View {
+    let n = frame.len() as f32;
+    let m = frame.iter().map(|&v| f32::from(v)).sum::<f32>() / n / 255.0;
+    let var = frame
+        .iter()
+        .map(|&v| (f32::from(v) / 255.0 - m).powi(2))
+        .sum::<f32>()
+        / n;
+    let gain = 0.25 / var.sqrt().max(1e-3);
+    View {
+        gain,
+        bias: 0.5 - m * gain,
+        ..view
+    }
+}
+
 fn main() -> Result<()> {
     let (mut n, mut shifts, mut sim) = (750usize, "vertical".to_string(), SimConfig::default());
     let mut cam = CameraConfig::default();
     let mut jitter = 0.0f32;
+    let mut standardize = false;
+    let mut mask_top = 0usize;
+    let mut gray = false;
+    let mut channels = 16usize;
+    let mut hold_out: Option<Weather> = None;
+    let mut grey_world = false;
     let (mut layers, mut features) = (4usize, "flat".to_string());
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
@@ -76,10 +103,19 @@ fn main() -> Result<()> {
             "--pitch" => cam.pitch_deg = val()?.parse()?,
             "--hfov" => cam.hfov_deg = val()?.parse()?,
             "--jitter" => jitter = val()?.parse()?,
+            "--standardize" => standardize = true,
+            "--mask-top" => mask_top = val()?.parse()?,
+            "--gray" => gray = true,
+            "--channels" => channels = val()?.parse()?,
+            "--hold-out" => hold_out = Some(val()?.parse()?),
+            "--grey-world" => grey_world = true,
             "--layers" => layers = val()?.parse()?,
             "--features" => features = val()?,
             _ => bail!("unknown argument {a}"),
         }
+    }
+    if standardize && grey_world {
+        bail!("--standardize and --grey-world are alternatives");
     }
     let (pad, horizontal) = match shifts.as_str() {
         "both" => (4, true),
@@ -88,14 +124,51 @@ fn main() -> Result<()> {
         s => bail!("--shifts is both, vertical or none, not {s}"),
     };
     let ctl = ControlConfig::default();
-    let mut veh = SimVehicle::new(&sim, &cam, &ctl, 1);
     let mut pol = Policy::Random(RandomPolicy::new(&LearnerConfig::default(), 3));
-    let (tf, ty) = collect(&mut veh, &mut pol, 0, n)?;
-    let (ef, ey) = collect(&mut veh, &mut pol, 5000, 1000)?;
+    let (mut tf, ty, mut ef, ey) = match hold_out {
+        None => {
+            let mut veh = SimVehicle::new(&sim, &cam, &ctl, 1);
+            let (tf, ty) = collect(&mut veh, &mut pol, 0, n)?;
+            let (ef, ey) = collect(&mut veh, &mut pol, 5000, 1000)?;
+            (tf, ty, ef, ey)
+        }
+        Some(w) => {
+            // training frames in the other weathers (n/4 each, on different roads), test
+            // frames in `w` only
+            let (mut tf, mut ty) = (vec![], vec![]);
+            let others = Weather::ALL.iter().filter(|&&o| o != w);
+            for (i, &o) in others.enumerate() {
+                let one = SimConfig {
+                    weather: Some(o),
+                    ..sim.clone()
+                };
+                let mut veh = SimVehicle::new(&one, &cam, &ctl, 1);
+                let (f, y) = collect(&mut veh, &mut pol, 1000 * i as u64, n / 4)?;
+                tf.extend(f);
+                ty.extend(y);
+            }
+            let one = SimConfig {
+                weather: Some(w),
+                ..sim.clone()
+            };
+            let mut veh = SimVehicle::new(&one, &cam, &ctl, 1);
+            let (ef, ey) = collect(&mut veh, &mut pol, 5000, 1000)?;
+            (tf, ty, ef, ey)
+        }
+    };
+    for f in tf.iter_mut().chain(ef.iter_mut()) {
+        f[..mask_top * CHW.2 * CHW.0].fill(128);
+        if gray {
+            for px in f.chunks_mut(3) {
+                let m = ((u16::from(px[0]) + u16::from(px[1]) + u16::from(px[2])) / 3) as u8;
+                px.fill(m);
+            }
+        }
+    }
     let enc = EncoderDef {
         kind: EncoderKind::Conv {
             chw: CHW,
-            channels: CHANNELS,
+            channels,
             layers,
         },
         layer_norm: features == "flat",
@@ -114,8 +187,8 @@ fn main() -> Result<()> {
     };
     let keypoints = |f: &Tensor| -> Result<Tensor> {
         let n = f.dim(0)?;
-        let sm = candle_nn::ops::softmax_last_dim(&f.reshape((n * CHANNELS, fh * fw))?)?;
-        Ok(sm.matmul(&grid)?.reshape((n, 2 * CHANNELS))?)
+        let sm = candle_nn::ops::softmax_last_dim(&f.reshape((n * channels, fh * fw))?)?;
+        Ok(sm.matmul(&grid)?.reshape((n, 2 * channels))?)
     };
     let feats = |f: Tensor| -> Result<Tensor> {
         Ok(match features.as_str() {
@@ -126,8 +199,8 @@ fn main() -> Result<()> {
     };
     let head = HeadDef {
         input: match features.as_str() {
-            "keypoints" => 2 * CHANNELS,
-            "both" => enc.out_dim() + 2 * CHANNELS,
+            "keypoints" => 2 * channels,
+            "both" => enc.out_dim() + 2 * channels,
             "flat" => enc.out_dim(),
             s => bail!("--features is flat, keypoints or both, not {s}"),
         },
@@ -146,9 +219,19 @@ fn main() -> Result<()> {
         eps: 1e-8,
     };
     let mut opt = Adam::new(vars, params);
+    // the learner's grey world, then the standardisation
+    let tone = |f: &[u8], v: View| {
+        let v = if grey_world {
+            v.with_channel_gain(grey_world_gains(f))
+        } else {
+            v
+        };
+        if standardize { std_view(f, v) } else { v }
+    };
     let r2 = |frames: &[Vec<u8>], y: &[[f32; 2]]| -> Result<[f32; 2]> {
         let refs: Vec<&[u8]> = frames.iter().map(|f| &f[..]).collect();
-        let x = images(&refs, CHW, 0, &[])?;
+        let views: Vec<View> = refs.iter().map(|f| tone(f, View::plain(0))).collect();
+        let x = images(&refs, CHW, 0, &views)?;
         let p = head
             .forward(&gh.detached(), &feats(enc.forward(&ge.detached(), &x)?)?)?
             .to_vec2::<f32>()?;
@@ -183,6 +266,9 @@ fn main() -> Result<()> {
             for (v, k) in views.iter_mut().zip(gains) {
                 (v.gain, v.bias) = (k, rng.random_range(-jitter..=jitter) * 0.5);
             }
+        }
+        for (v, f) in views.iter_mut().zip(&refs) {
+            *v = tone(f, *v);
         }
         let x = images(&refs, CHW, pad, &views)?;
         let y: Vec<f32> = idx.iter().flat_map(|&i| ty[i]).collect();

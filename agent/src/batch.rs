@@ -1,9 +1,10 @@
 //! Turning stored observations into network inputs: u8 HWC frames into f32 NCHW tensors in
 //! [0, 1], with DrQ's random-shift augmentation (Kostrikov et al. 2020: pad by `pad` pixels
 //! replicating the border, crop back at a random offset — done here as one clamped shift
-//! per image, without building the padded image) and a per-image tone change (a gain and
-//! a bias: the learner's brightness jitter is a gain), all in the one pass that converts
-//! the bytes.
+//! per image, without building the padded image) and a per-image tone change (a gain, a
+//! gain per colour channel and a bias: the learner's brightness jitter is a gain, its
+//! optional grey-world colour constancy the channel gains), all in the one pass that
+//! converts the bytes.
 
 use std::mem::MaybeUninit;
 
@@ -23,15 +24,22 @@ const UNIT: [f32; 256] = {
     t
 };
 
+/// The mean each colour channel of a frame has after [`grey_world`]'s gains.
+pub const GREY_WORLD_MEAN: f32 = 0.4;
+
 /// How one image of a batch is looked at: where it is cropped and how its tone changes.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct View {
     /// The shift `(dy, dx)`, each in `0..=2·pad` (`(pad, pad)`: none).
     pub shift: (usize, usize),
-    /// Every value `v / 255` becomes `v / 255 · gain + bias`.
+    /// Every value `v / 255` of channel `k` becomes `v / 255 · (gain · channel_gain[k]) +
+    /// bias`.
     pub gain: f32,
     /// See `gain`.
     pub bias: f32,
+    /// A gain per colour channel (RGB frames only: other channel counts need all three 1),
+    /// e.g. [`grey_world`]'s.
+    pub channel_gain: [f32; 3],
 }
 
 impl View {
@@ -41,6 +49,15 @@ impl View {
             shift: (pad, pad),
             gain: 1.0,
             bias: 0.0,
+            channel_gain: [1.0; 3],
+        }
+    }
+
+    /// This view with `channel_gain` set to `g`.
+    pub fn with_channel_gain(self, g: [f32; 3]) -> Self {
+        Self {
+            channel_gain: g,
+            ..self
         }
     }
 
@@ -51,9 +68,26 @@ impl View {
                 shift: shifts.get(i).copied().unwrap_or((pad, pad)),
                 gain: gains.get(i).copied().unwrap_or(1.0),
                 bias: 0.0,
+                channel_gain: [1.0; 3],
             })
             .collect()
     }
+}
+
+/// Grey-world colour constancy: the gain per channel of an RGB frame (`h·w·3` bytes, HWC)
+/// that makes each channel's mean over the frame [`GREY_WORLD_MEAN`] (in units of
+/// `v / 255`). The light of the scene multiplies every surface's colour channel by
+/// channel; these gains undo that, whatever the light's level and tint. A channel that is
+/// black throughout gets the gain of a mean of 1/255.
+pub fn grey_world(frame: &[u8]) -> [f32; 3] {
+    let mut sum = [0u64; 3];
+    for px in frame.as_chunks::<3>().0 {
+        for k in 0..3 {
+            sum[k] += u64::from(px[k]);
+        }
+    }
+    let px = (frame.len() / 3).max(1) as f64;
+    sum.map(|s| (f64::from(GREY_WORLD_MEAN) * 255.0 * px / (s as f64).max(px)) as f32)
 }
 
 /// Frames (`h·w·c` bytes each, HWC) as a `[n, c, h, w]` tensor scaled to [0, 1], image `i`
@@ -71,6 +105,9 @@ pub fn images(
         if f.len() != len {
             candle_core::bail!("frame {i} has {} bytes, expected {c}×{h}×{w}", f.len());
         }
+    }
+    if c != 3 && views.iter().any(|v| v.channel_gain != [1.0; 3]) {
+        candle_core::bail!("a gain per colour channel needs RGB frames, not {c} channels");
     }
     let mut out: Vec<f32> = Vec::with_capacity(frames.len() * len);
     let n = frames.len();
@@ -145,16 +182,19 @@ fn image(
     dst: &mut [MaybeUninit<f32>],
 ) {
     let (dy, dx) = view.shift;
-    let toned = (view.gain, view.bias) != (1.0, 0.0);
-    // each byte value's result, `v / 255 · gain + bias`: one table lookup per value
-    // (without AVX-512 a lookup is cheaper than the division it replaces); untoned, that
-    // is `UNIT` itself, and the table is not built
-    let toned_lut: [f32; 256];
-    let lut = if toned {
-        toned_lut = std::array::from_fn(|v| UNIT[v] * view.gain + view.bias);
-        &toned_lut
+    let toned = (view.gain, view.bias, view.channel_gain) != (1.0, 0.0, [1.0; 3]);
+    // each byte value's result per channel, `v / 255 · (gain · channel_gain) + bias`: one
+    // table lookup per value (without AVX-512 a lookup is cheaper than the division it
+    // replaces); untoned, that is `UNIT` itself, and no table is built
+    let toned_luts: [[f32; 256]; 3];
+    let luts: [&[f32; 256]; 3] = if toned {
+        toned_luts = view.channel_gain.map(|k| {
+            let gain = view.gain * k;
+            std::array::from_fn(|v| UNIT[v] * gain + view.bias)
+        });
+        [&toned_luts[0], &toned_luts[1], &toned_luts[2]]
     } else {
-        &UNIT
+        [&UNIT; 3]
     };
     let plane = h * w;
     let cols: Vec<usize> = (0..w)
@@ -173,16 +213,16 @@ fn image(
             } else {
                 for (((&col, r), g), b) in cols.iter().zip(r).zip(g).zip(b) {
                     let px = &row[col..col + 3];
-                    r.write(lut[usize::from(px[0])]);
-                    g.write(lut[usize::from(px[1])]);
-                    b.write(lut[usize::from(px[2])]);
+                    r.write(luts[0][usize::from(px[0])]);
+                    g.write(luts[1][usize::from(px[1])]);
+                    b.write(luts[2][usize::from(px[2])]);
                 }
             }
         } else {
             for ch in 0..c {
                 let d = &mut dst[ch * plane + y * w..ch * plane + (y + 1) * w];
                 for (d, &col) in d.iter_mut().zip(&cols) {
-                    d.write(lut[usize::from(row[col + ch])]);
+                    d.write(luts[0][usize::from(row[col + ch])]);
                 }
             }
         }
@@ -223,7 +263,8 @@ mod tests {
                 let sx = (x + dx).saturating_sub(pad).min(w - 1);
                 for ch in 0..c {
                     let unit = f32::from(f[(sy * w + sx) * c + ch]) / 255.0;
-                    out[(ch * h + y) * w + x] = unit * v.gain + v.bias;
+                    let k = if c == 3 { v.channel_gain[ch] } else { 1.0 };
+                    out[(ch * h + y) * w + x] = unit * (v.gain * k) + v.bias;
                 }
             }
         }
@@ -245,6 +286,9 @@ mod tests {
                     for v in &mut views {
                         (v.gain, v.bias) =
                             (rng.random_range(0.5..1.5), rng.random_range(-0.2..0.2));
+                        if c == 3 {
+                            v.channel_gain = [(); 3].map(|_| rng.random_range(0.3..3.0));
+                        }
                     }
                 }
                 let got = images(&refs, (c, h, w), pad, &views).unwrap();
@@ -326,5 +370,49 @@ mod tests {
             .map(|&v| v as f32 / 255.0)
             .collect();
         assert_eq!(right, want);
+    }
+
+    #[test]
+    fn grey_world_gives_every_channel_the_same_mean_whatever_the_light() {
+        let mut rng = rand_pcg::Pcg64Mcg::new(11);
+        // a scene of random surfaces, and the same scene under a dim reddish light
+        let scene: Vec<u8> = (0..3 * 16 * 16)
+            .map(|_| rng.random_range(20..=240))
+            .collect();
+        let light = [0.62f32, 0.47, 0.40];
+        let lit: Vec<u8> = scene
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| (f32::from(v) * light[i % 3]).round() as u8)
+            .collect();
+        let norm = |f: &[u8]| {
+            let v = View::plain(0).with_channel_gain(grey_world(f));
+            let t = images(&[f], (3, 16, 16), 0, &[v]).unwrap();
+            t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+        };
+        let (a, b) = (norm(&scene), norm(&lit));
+        for ch in 0..3 {
+            let mean = a[ch * 256..(ch + 1) * 256].iter().sum::<f32>() / 256.0;
+            assert!(
+                (mean - GREY_WORLD_MEAN).abs() < 1e-4,
+                "channel {ch}: {mean}"
+            );
+        }
+        // the light is gone up to the rounding of the dimmed bytes (half a level of ~100)
+        let worst = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max);
+        assert!(worst < 0.01, "largest difference {worst}");
+        // a black frame gets a finite gain
+        assert!(grey_world(&[0; 12]).iter().all(|g| g.is_finite()));
+    }
+
+    #[test]
+    fn a_gain_per_channel_needs_rgb() {
+        let v = View::plain(0).with_channel_gain([2.0, 1.0, 1.0]);
+        let err = images(&[&[0u8; 4]], (1, 2, 2), 0, &[v]).unwrap_err();
+        assert!(err.to_string().contains("RGB"), "{err}");
     }
 }

@@ -226,6 +226,22 @@ pub struct LearnerConfig {
     /// jitter (`vision_probe --jitter 0.2|0.4`) raised the encoder's held-out heading R² from
     /// 0.70 to 0.74–0.76.
     pub augment_brightness: f32,
+    /// Grey-world colour constancy on every image the networks see (replayed, acted on and
+    /// tested): each colour channel of a frame is scaled so that its mean over the frame is
+    /// [`batch::GREY_WORLD_MEAN`] (RGB images only; vector observations ignore it; off in
+    /// the paper; off by default). The idea: the light of a scene multiplies every surface's
+    /// colour channel by channel, and the light is what changes most between weathers, so a
+    /// weather none of the 10 training roads had looks new to the encoder (seed 4's test
+    /// route is in rain, its training roads are clear and overcast). The vision probe,
+    /// trained on frames of four weathers and scored on the fifth (`vision_probe --hold-out
+    /// rain|dusk|fog [--grey-world]`), gave held-out R² of lateral offset and heading error
+    /// without / with: rain 0.34 / 0.58 and 0.56 / 0.67, dusk 0.58 / 0.84 and 0.43 / 0.56, fog
+    /// 0.46 / 0.55 and 0.37 / 0.39 (all weathers, no hold-out: 0.65 / 0.77 and 0.70 / 0.66).
+    /// But it did not drive better: from pixels after 10 episodes (`benches/learning.sh`,
+    /// `L2D_BENCH_ROUNDS=1`, seeds 1–20) 12 clean, mean 188.6 m per disengagement, against
+    /// 14 and 207.7 without. Seed 4 drove 308, 162 and 155 m in training episodes 7–9 (noise
+    /// on), and its noise-free test drive in rain left the lane after 3.2 m in every segment.
+    pub grey_world: bool,
     /// TD3 (Fujimoto et al.): two critics with the clipped double-Q target and target
     /// policy smoothing (off in the paper; on by default). Why: with DDPG's single critic
     /// the critic was nearly linear in steering with a slope of one sign for every state,
@@ -300,6 +316,7 @@ impl Default for LearnerConfig {
             augment_pad: 4,
             augment_horizontal: false,
             augment_brightness: 0.2,
+            grey_world: false,
             td3: true,
             target_noise: 0.2,
             target_noise_clip: 0.5,
@@ -573,6 +590,11 @@ impl Learner {
             cfg.augment_brightness
         );
         ensure!(
+            !cfg.grey_world || spec.image.is_none_or(|(c, _, _)| c == 3),
+            "grey_world needs RGB images, not {} channels",
+            spec.image.map_or(0, |(c, _, _)| c)
+        );
+        ensure!(
             (0.0..=1.0).contains(&cfg.tau),
             "tau must be in [0, 1], not {}",
             cfg.tau
@@ -806,11 +828,22 @@ impl Learner {
         Ok(a)
     }
 
+    /// How an observed frame is looked at outside the optimiser: no shift, no jitter, and
+    /// with `grey_world` its colour gains.
+    fn view(&self, frame: &[u8], pad: usize) -> batch::View {
+        let v = batch::View::plain(pad);
+        if self.cfg.grey_world {
+            v.with_channel_gain(batch::grey_world(frame))
+        } else {
+            v
+        }
+    }
+
     /// The actor's noise-free action for `obs`.
     pub fn policy(&self, obs: &Obs) -> Result<Vec<f32>> {
         self.check_obs(obs)?;
         let img = match (self.spec.image, obs.image) {
-            (Some(chw), Some(f)) => Some(batch::images(&[f], chw, 0, &[])?),
+            (Some(chw), Some(f)) => Some(batch::images(&[f], chw, 0, &[self.view(f, 0)])?),
             _ => None,
         };
         let s = Tensor::from_slice(obs.scalars, (1, self.spec.scalars), &Device::Cpu)?;
@@ -833,7 +866,7 @@ impl Learner {
             self.spec.action_dim
         );
         let img = match (self.spec.image, obs.image) {
-            (Some(chw), Some(f)) => Some(batch::images(&[f], chw, 0, &[])?),
+            (Some(chw), Some(f)) => Some(batch::images(&[f], chw, 0, &[self.view(f, 0)])?),
             _ => None,
         };
         let dev = &Device::Cpu;
@@ -975,9 +1008,18 @@ impl Learner {
                 let (k0, k1) = (gains(), gains());
                 let f0: Vec<&[u8]> = sampled.slots.iter().map(|&s| r.frame(s)).collect();
                 let f1: Vec<&[u8]> = next.iter().map(|&s| r.frame(s)).collect();
+                let views = |f: &[&[u8]], sh: &[(usize, usize)], k: &[f32]| {
+                    let mut v = batch::View::zip(n, pad, sh, k);
+                    if self.cfg.grey_world {
+                        for (v, f) in v.iter_mut().zip(f) {
+                            v.channel_gain = batch::grey_world(f);
+                        }
+                    }
+                    v
+                };
                 let (i0, i1) = (
-                    batch::images(&f0, chw, pad, &batch::View::zip(n, pad, &sh0, &k0))?,
-                    batch::images(&f1, chw, pad, &batch::View::zip(n, pad, &sh1, &k1))?,
+                    batch::images(&f0, chw, pad, &views(&f0, &sh0, &k0))?,
+                    batch::images(&f1, chw, pad, &views(&f1, &sh1, &k1))?,
                 );
                 (Some(i0), Some(i1))
             }

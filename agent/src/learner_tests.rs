@@ -618,3 +618,96 @@ fn the_auxiliary_decoder_learns_to_reconstruct_and_travels_with_the_weights() {
     let e = other.restore(&sa).unwrap_err();
     assert!(format!("{e:#}").contains("aux_recon_lr"), "{e:#}");
 }
+
+/// With `grey_world` every image the networks see carries its frame's grey-world gains:
+/// the optimiser's batches, bit for bit, and the policy, which therefore acts the same on a
+/// frame and on the frame under a dimmer, tinted light. Without it the light changes the
+/// action.
+#[test]
+fn grey_world_removes_the_light_from_batches_and_actions() {
+    let frame = ToyRoad { pos: 0.3, steps: 0 }.frame();
+    // light [0.5, 0.75, 0.25] keeps every byte exact (20, 250, 240 and 200 times it)
+    let light = [0.5f32, 0.75, 0.25];
+    let lit: Vec<u8> = frame
+        .iter()
+        .enumerate()
+        .map(|(i, &v)| (f32::from(v) * light[i % 3]) as u8)
+        .collect();
+    let mut change = vec![];
+    for on in [false, true] {
+        let cfg = LearnerConfig {
+            augment_pad: 0,
+            augment_brightness: 0.0,
+            grey_world: on,
+            ..small_cfg()
+        };
+        let mut l = Learner::new(&cfg, image_spec(), 3).unwrap();
+        train_task(&mut l, 0.0);
+        let b = l.make_batch().unwrap();
+        let frames: Vec<&[u8]> = b.slots.iter().map(|&s| l.replay.frame(s)).collect();
+        let views: Vec<batch::View> = frames
+            .iter()
+            .map(|f| {
+                let g = if on { batch::grey_world(f) } else { [1.0; 3] };
+                batch::View::plain(0).with_channel_gain(g)
+            })
+            .collect();
+        let want = batch::images(&frames, CHW, 0, &views).unwrap();
+        let bits = |t: &Tensor| {
+            let v = t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            v.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+        };
+        assert_eq!(
+            bits(b.img.as_ref().unwrap()),
+            bits(&want),
+            "grey_world {on}"
+        );
+        let act = |f: &[u8]| {
+            l.policy(&Obs {
+                image: Some(f),
+                scalars: &[0.5, 0.0],
+            })
+            .unwrap()
+        };
+        let (a, b) = (act(&frame), act(&lit));
+        change.push(
+            a.iter()
+                .zip(&b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f32::max),
+        );
+    }
+    assert!(
+        change[0] > 1e-4,
+        "without grey_world the light changes the action"
+    );
+    assert!(
+        change[1] < 1e-3 * change[0],
+        "with it: {} vs {}",
+        change[1],
+        change[0]
+    );
+}
+
+#[test]
+fn grey_world_needs_rgb_images() {
+    let cfg = LearnerConfig {
+        grey_world: true,
+        ..small_cfg()
+    };
+    let spec = ObsSpec {
+        image: Some((1, 32, 32)),
+        ..image_spec()
+    };
+    let Err(e) = Learner::new(&cfg, spec, 0) else {
+        panic!("a grey-scale image with grey_world must be refused")
+    };
+    assert!(format!("{e:#}").contains("grey_world needs RGB"), "{e:#}");
+    // vector observations ignore it
+    let vec_spec = ObsSpec {
+        image: None,
+        scalars: 3,
+        action_dim: 1,
+    };
+    assert!(Learner::new(&cfg, vec_spec, 0).is_ok());
+}
