@@ -16,7 +16,9 @@
 //! # One optimisation step
 //! 1. Draw a batch (never-sampled transitions first, then by priority; see [`crate::replay`])
 //!    and, with `augment_pad` > 0, shift every observation and next observation at random;
-//!    with `augment_brightness` > 0, scale each one's brightness by a random factor.
+//!    with `augment_brightness` > 0, scale each one's brightness by a random factor; with
+//!    `grey_world` (off by default) scale each colour channel of each frame to a fixed
+//!    mean, as every image the actor acts on is.
 //! 2. TD target `y = r + γ (1 − done) Q'(s', π'(s'))` from the target networks (with TD3:
 //!    the smaller of two target critics, at a target action with clipped Gaussian noise).
 //! 3. Critic loss `mean(w · (Q(s, a) − y)²)` with the importance-sampling weights `w`;
@@ -830,8 +832,8 @@ impl Learner {
 
     /// How an observed frame is looked at outside the optimiser: no shift, no jitter, and
     /// with `grey_world` its colour gains.
-    fn view(&self, frame: &[u8], pad: usize) -> batch::View {
-        let v = batch::View::plain(pad);
+    fn view(&self, frame: &[u8]) -> batch::View {
+        let v = batch::View::plain(0);
         if self.cfg.grey_world {
             v.with_channel_gain(batch::grey_world(frame))
         } else {
@@ -843,7 +845,7 @@ impl Learner {
     pub fn policy(&self, obs: &Obs) -> Result<Vec<f32>> {
         self.check_obs(obs)?;
         let img = match (self.spec.image, obs.image) {
-            (Some(chw), Some(f)) => Some(batch::images(&[f], chw, 0, &[self.view(f, 0)])?),
+            (Some(chw), Some(f)) => Some(batch::images(&[f], chw, 0, &[self.view(f)])?),
             _ => None,
         };
         let s = Tensor::from_slice(obs.scalars, (1, self.spec.scalars), &Device::Cpu)?;
@@ -866,7 +868,7 @@ impl Learner {
             self.spec.action_dim
         );
         let img = match (self.spec.image, obs.image) {
-            (Some(chw), Some(f)) => Some(batch::images(&[f], chw, 0, &[self.view(f, 0)])?),
+            (Some(chw), Some(f)) => Some(batch::images(&[f], chw, 0, &[self.view(f)])?),
             _ => None,
         };
         let dev = &Device::Cpu;
