@@ -251,7 +251,12 @@ pub struct LearnerConfig {
     /// Truth-state proxy (τ 0.05, 500 steps, penalty 0.3): without TD3 2 of 5 seeds drove
     /// the route, with it 4 of 5.
     pub td3: bool,
-    /// TD3 target policy smoothing: standard deviation of the target action noise.
+    /// TD3 target policy smoothing: standard deviation of the target action noise (TD3:
+    /// 0.2, the default). Measured 2026-12-17, from pixels, clean after 10 episodes
+    /// (`benches/learning.sh`, `L2D_BENCH_ROUNDS=1`): 0.1 on 16 of seeds 1–20 and 18 of
+    /// 21–40 (means 205.1 and 225.9 m per disengagement), 0.2 on 14 and 15 (207.7 and
+    /// 215.5). Of the 13 seeds where the two differ, 9 favour 0.1 and 4 favour 0.2, which is
+    /// not enough to tell them apart (McNemar, p ≈ 0.27), so the default stays.
     pub target_noise: f32,
     /// TD3 target policy smoothing: the noise is clipped to ± this.
     pub target_noise_clip: f32,
