@@ -835,10 +835,9 @@ impl Learner {
         Ok(a)
     }
 
-    /// How an observed frame is looked at outside the optimiser: no shift, no jitter, and
-    /// with `grey_world` its colour gains.
-    fn view(&self, frame: &[u8]) -> batch::View {
-        let v = batch::View::plain(0);
+    /// `v` with `frame`'s grey-world colour gains if `grey_world` is on (every image the
+    /// networks see goes through this).
+    fn colour(&self, v: batch::View, frame: &[u8]) -> batch::View {
         if self.cfg.grey_world {
             v.with_channel_gain(batch::grey_world(frame))
         } else {
@@ -850,7 +849,12 @@ impl Learner {
     pub fn policy(&self, obs: &Obs) -> Result<Vec<f32>> {
         self.check_obs(obs)?;
         let img = match (self.spec.image, obs.image) {
-            (Some(chw), Some(f)) => Some(batch::images(&[f], chw, 0, &[self.view(f)])?),
+            (Some(chw), Some(f)) => Some(batch::images(
+                &[f],
+                chw,
+                0,
+                &[self.colour(batch::View::plain(0), f)],
+            )?),
             _ => None,
         };
         let s = Tensor::from_slice(obs.scalars, (1, self.spec.scalars), &Device::Cpu)?;
@@ -873,7 +877,12 @@ impl Learner {
             self.spec.action_dim
         );
         let img = match (self.spec.image, obs.image) {
-            (Some(chw), Some(f)) => Some(batch::images(&[f], chw, 0, &[self.view(f)])?),
+            (Some(chw), Some(f)) => Some(batch::images(
+                &[f],
+                chw,
+                0,
+                &[self.colour(batch::View::plain(0), f)],
+            )?),
             _ => None,
         };
         let dev = &Device::Cpu;
@@ -1015,14 +1024,12 @@ impl Learner {
                 let (k0, k1) = (gains(), gains());
                 let f0: Vec<&[u8]> = sampled.slots.iter().map(|&s| r.frame(s)).collect();
                 let f1: Vec<&[u8]> = next.iter().map(|&s| r.frame(s)).collect();
-                let views = |f: &[&[u8]], sh: &[(usize, usize)], k: &[f32]| {
-                    let mut v = batch::View::zip(n, pad, sh, k);
-                    if self.cfg.grey_world {
-                        for (v, f) in v.iter_mut().zip(f) {
-                            v.channel_gain = batch::grey_world(f);
-                        }
-                    }
-                    v
+                let views = |f: &[&[u8]], sh: &[(usize, usize)], k: &[f32]| -> Vec<_> {
+                    let v = batch::View::zip(n, pad, sh, k);
+                    v.into_iter()
+                        .zip(f)
+                        .map(|(v, f)| self.colour(v, f))
+                        .collect()
                 };
                 let (i0, i1) = (
                     batch::images(&f0, chw, pad, &views(&f0, &sh0, &k0))?,
