@@ -845,18 +845,21 @@ impl Learner {
         }
     }
 
+    /// `obs`'s image as the networks see it outside the optimiser (no shift, no jitter).
+    fn obs_image(&self, obs: &Obs) -> Result<Option<Tensor>> {
+        Ok(match (self.spec.image, obs.image) {
+            (Some(chw), Some(f)) => {
+                let v = self.colour(batch::View::plain(0), f);
+                Some(batch::images(&[f], chw, 0, &[v])?)
+            }
+            _ => None,
+        })
+    }
+
     /// The actor's noise-free action for `obs`.
     pub fn policy(&self, obs: &Obs) -> Result<Vec<f32>> {
         self.check_obs(obs)?;
-        let img = match (self.spec.image, obs.image) {
-            (Some(chw), Some(f)) => Some(batch::images(
-                &[f],
-                chw,
-                0,
-                &[self.colour(batch::View::plain(0), f)],
-            )?),
-            _ => None,
-        };
+        let img = self.obs_image(obs)?;
         let s = Tensor::from_slice(obs.scalars, (1, self.spec.scalars), &Device::Cpu)?;
         let f = self.features(&self.enc.detached(), img.as_ref(), &s)?;
         let a = self
@@ -876,15 +879,7 @@ impl Learner {
             action.len(),
             self.spec.action_dim
         );
-        let img = match (self.spec.image, obs.image) {
-            (Some(chw), Some(f)) => Some(batch::images(
-                &[f],
-                chw,
-                0,
-                &[self.colour(batch::View::plain(0), f)],
-            )?),
-            _ => None,
-        };
+        let img = self.obs_image(obs)?;
         let dev = &Device::Cpu;
         let s = Tensor::from_slice(obs.scalars, (1, self.spec.scalars), dev)?;
         let f = self.features(&self.enc.detached(), img.as_ref(), &s)?;
