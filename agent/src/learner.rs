@@ -255,8 +255,9 @@ pub struct LearnerConfig {
     /// 0.2, the default). Measured 2026-12-17, from pixels, clean after 10 episodes
     /// (`benches/learning.sh`, `L2D_BENCH_ROUNDS=1`): 0.1 on 16 of seeds 1–20 and 18 of
     /// 21–40 (means 205.1 and 225.9 m per disengagement), 0.2 on 14 and 15 (207.7 and
-    /// 215.5). Of the 13 seeds where the two differ, 9 favour 0.1 and 4 favour 0.2, which is
-    /// not enough to tell them apart (McNemar, p ≈ 0.27), so the default stays.
+    /// 215.5). On seeds 41–60 (2026-12-18) 0.1 gave 12 (174.4) and 0.2 14 (212.5), so 46
+    /// against 43 of 60; of the 21 seeds where the two differ, 12 favour 0.1 and 9 favour
+    /// 0.2. The default stays.
     pub target_noise: f32,
     /// TD3 target policy smoothing: the noise is clipped to ± this.
     pub target_noise_clip: f32,
