@@ -9,7 +9,9 @@
 #   l2d run --tasks "train*10,test,train*10,test,train*10,test" --seed N
 # into $L2D_BENCH_DIR/sN (default /tmp/l2d-learning-bench); the test tasks neither train
 # nor touch the learner, so the three test drives are the policy after 10, 20 and 30
-# training episodes. $L2D_BENCH_ROUNDS (default 3) sets how many of the 10-episode rounds.
+# training episodes. $L2D_BENCH_ROUNDS (default 3) sets how many of the 10-episode rounds;
+# $L2D_BENCH_TASKS replaces the whole task script (the rows are then "after N episodes" for
+# each test task, e.g. "train*10,test,train,test,train,test" for 10, 11 and 12).
 # Prints per seed and round the training distance so far, the test drive's first segment,
 # its disengagements over the 250 m route and metres per disengagement, then per round the
 # seeds that drove the route clean and the mean metres per disengagement (a clean drive
@@ -28,7 +30,7 @@ out="${L2D_BENCH_DIR:-/tmp/l2d-learning-bench}"
 rounds="${L2D_BENCH_ROUNDS:-3}"
 jobs="${L2D_BENCH_JOBS:-1}"
 tasks=$(for _ in $(seq "$rounds"); do printf 'train*10,test,'; done)
-tasks="${tasks%,}"
+tasks="${L2D_BENCH_TASKS:-${tasks%,}}"
 mkdir -p "$out"
 cargo build --release --quiet
 one() {
