@@ -9,14 +9,19 @@
 //! `cargo run --release -p l2d-agent --example vision_probe -- [--frames 750]
 //!  [--shifts both|vertical|none] [--weather clear] [--pitch DEG] [--hfov DEG] [--jitter J]
 //!  [--layers 4] [--channels 16] [--features flat|keypoints|both] [--standardize]
-//!  [--grey-world] [--gray] [--mask-top ROWS] [--hold-out WEATHER]` (the camera's downward
+//!  [--grey-world] [--gray] [--mask-top ROWS] [--hold-out WEATHER] [--pretrain FRAMES
+//!  [--pretrain-steps 4000] [--freeze]]` (the camera's downward
 //!  pitch and horizontal field of view, default 18° and 80°; brightness and contrast
 //!  jitter; conv layers and their channels; what the head reads: the flattened features
 //!  with LayerNorm, a spatial softmax's expected x, y per channel, or both without
 //!  LayerNorm; each frame's values mapped to mean 0.5 and standard deviation 0.25; the
 //!  learner's grey-world colour gains (`LearnerConfig::grey_world`); every pixel's colour
 //!  replaced by its grey; the top rows of every frame set to grey 128; training frames in
-//!  the four other weathers, a quarter each, and test frames all in WEATHER)
+//!  the four other weathers, a quarter each, and test frames all in WEATHER; the encoder
+//!  first pre-trained as an autoencoder, with the learner's decoder and the summed squared
+//!  error of the sigmoid's image, on FRAMES unlabelled frames of random driving on other
+//!  roads (10000, 10001, ...), then fine-tuned with the head or, with `--freeze`, kept as
+//!  it is while only the head learns)
 
 use anyhow::{Context, Result, bail};
 use candle_core::{Device, Tensor};
@@ -93,6 +98,7 @@ fn main() -> Result<()> {
     let mut hold_out: Option<Weather> = None;
     let mut grey_world = false;
     let (mut layers, mut features) = (4usize, "flat".to_string());
+    let (mut pretrain, mut pretrain_steps, mut freeze) = (0usize, 4000u32, false);
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         let mut val = || args.next().context("missing value");
@@ -111,6 +117,9 @@ fn main() -> Result<()> {
             "--grey-world" => grey_world = true,
             "--layers" => layers = val()?.parse()?,
             "--features" => features = val()?,
+            "--pretrain" => pretrain = val()?.parse()?,
+            "--pretrain-steps" => pretrain_steps = val()?.parse()?,
+            "--freeze" => freeze = true,
             _ => bail!("unknown argument {a}"),
         }
     }
@@ -211,12 +220,39 @@ fn main() -> Result<()> {
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
     let ge = VarGroup::init("encoder", enc.specs(), &mut rng)?;
     let gh = VarGroup::init("head", head.specs(), &mut rng)?;
-    let vars = ge.vars.iter().chain(&gh.vars).cloned().collect();
     let params = AdamParams {
         lr: 1e-3,
         beta1: 0.9,
         beta2: 0.999,
         eps: 1e-8,
+    };
+    if pretrain > 0 {
+        // an autoencoder on unlabelled frames of other roads (10000, 10001, ...)
+        let mut veh = SimVehicle::new(&sim, &cam, &ctl, 1);
+        let (pf, _) = collect(&mut veh, &mut pol, 10_000, pretrain)?;
+        let dec = l2d_agent::decoder::DecoderDef::new(CHW, channels, layers, enc.out_dim())?;
+        let gd = VarGroup::init("decoder", dec.specs(), &mut rng)?;
+        let vars = ge.vars.iter().chain(&gd.vars).cloned().collect();
+        let mut opt = Adam::new(vars, params);
+        for step in 0..pretrain_steps {
+            let idx: Vec<usize> = (0..64).map(|_| rng.random_range(0..pf.len())).collect();
+            let refs: Vec<&[u8]> = idx.iter().map(|&i| &pf[i][..]).collect();
+            let sh = random_shifts(64, pad, horizontal, &mut rng);
+            let views = View::zip(64, pad, &sh, &[]);
+            let x = images(&refs, CHW, pad, &views)?;
+            let h = enc.forward(&ge.tracked(), &x)?;
+            let l = l2d_agent::vae::sigmoid_sq_error(&dec.logits(&gd.tracked(), &h)?, &x)?
+                .mean_all()?;
+            if step % 1000 == 0 {
+                println!("pretrain step {step}: recon {:.1}", l.to_scalar::<f32>()?);
+            }
+            opt.step(&l.backward()?, None)?;
+        }
+    }
+    let vars = if freeze {
+        gh.vars.clone()
+    } else {
+        ge.vars.iter().chain(&gh.vars).cloned().collect()
     };
     let mut opt = Adam::new(vars, params);
     // the learner's grey world, then the standardisation

@@ -150,6 +150,33 @@ fn a_steering_drive_over_can_matches_the_direct_simulator() {
     }
 }
 
+/// `sim.train_on_test_route` over CAN: a training episode is the 250 m test route, as on the
+/// direct simulator.
+#[test]
+fn training_on_the_test_route_over_can_completes_the_route() {
+    let sim = SimConfig {
+        train_on_test_route: true,
+        ..Default::default()
+    };
+    let (cam, ctl) = (CameraConfig::default(), ControlConfig::default());
+    let can = CanConfig {
+        interface: "sim".into(),
+        ..Default::default()
+    };
+    let mut can = CanVehicle::new(&can, &ctl, &cam, &sim, SEED).unwrap();
+    let mut direct = SimVehicle::new(&sim, &cam, &ctl, SEED);
+    let train = EpisodeKind::Train { episode: 2 };
+    let (d_direct, end_direct, _) = keep_lane(&mut direct, train);
+    let (d_can, end_can, _) = keep_lane(&mut can, train);
+    assert_eq!(end_direct, Some(EpisodeEnd::RouteComplete));
+    assert_eq!(end_can, Some(EpisodeEnd::RouteComplete));
+    assert!((d_direct - 250.0).abs() < 1.0, "direct {d_direct} m");
+    assert!(
+        (d_can - d_direct).abs() < 1.0,
+        "direct {d_direct} m, CAN {d_can} m"
+    );
+}
+
 #[test]
 fn the_link_status_shows_rates_and_engagement() {
     let mut v = can_sim(None);

@@ -377,6 +377,32 @@ fn training_roads_depend_only_on_the_episode_index() {
     assert_ne!(run(&mut w, 3).1, seed3);
 }
 
+/// `train_on_test_route`: every training episode is the test route, from its start.
+#[test]
+fn training_on_the_test_route() {
+    let sim = SimConfig {
+        train_on_test_route: true,
+        ..Default::default()
+    };
+    let (cam, ctl) = (CameraConfig::default(), ControlConfig::default());
+    let mut v = SimVehicle::new(&sim, &cam, &ctl, 21);
+    let test = v
+        .wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
+    let test_seed = v.world().unwrap().road().seed();
+    assert_eq!(test_seed, v.routes().test_seed());
+    for episode in [0, 3] {
+        let obs = v.wait_for_reset(EpisodeKind::Train { episode }).unwrap();
+        assert_eq!(v.world().unwrap().road().seed(), test_seed);
+        assert!(v.world().unwrap().truth().progress_m.abs() < 0.1);
+        assert_eq!(obs.image, test.image);
+    }
+    // Without it, the training roads are not the test route.
+    let mut w = SimVehicle::new(&SimConfig::default(), &cam, &ctl, 21);
+    w.wait_for_reset(EpisodeKind::Train { episode: 0 }).unwrap();
+    assert_ne!(w.world().unwrap().road().seed(), test_seed);
+}
+
 /// Drive the test route as the paper's Table I does: after a disengagement the next test
 /// episode continues from where the car stopped. Returns metres per disengagement and the
 /// distance of the first episode.

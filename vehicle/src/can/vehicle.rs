@@ -474,6 +474,9 @@ impl CanVehicle {
     fn episode_limits(&self, kind: EpisodeKind) -> (f32, Duration) {
         let (length, limit) = match (&self.sim, kind) {
             (Some(s), EpisodeKind::Test { .. }) => (s.test_route_length_m, s.time_limit_s),
+            (Some(s), EpisodeKind::Train { .. }) if s.train_on_test_route => {
+                (s.test_route_length_m, s.time_limit_s)
+            }
             (Some(s), EpisodeKind::Train { .. }) => (s.train_road_length_m, s.time_limit_s),
             (None, _) => (self.can.route_length_m, self.can.time_limit_s),
         };

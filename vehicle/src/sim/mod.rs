@@ -41,6 +41,10 @@ pub struct SimConfig {
     pub train_road_seed: Option<u64>,
     /// Length of each training road, metres (the episode ends at its end).
     pub train_road_length_m: f32,
+    /// Every training episode drives the test route from its start, as in the paper's
+    /// real-world experiment (one 250 m road for training and testing), instead of a new
+    /// road of `train_road_length_m` each.
+    pub train_on_test_route: bool,
     /// Episode time limit, seconds of simulated time.
     pub time_limit_s: f32,
     /// Light and weather for every road; `None`: each road's seed chooses.
@@ -64,6 +68,7 @@ impl Default for SimConfig {
             test_route_length_m: 250.0,
             train_road_seed: None,
             train_road_length_m: 500.0,
+            train_on_test_route: false,
             time_limit_s: 180.0,
             weather: None,
             traffic: Traffic::Left,
@@ -119,6 +124,9 @@ impl Routes {
                 self.test
                     .get_or_insert_with(|| Arc::new(Road::generate(seed, len, traffic)))
                     .clone()
+            }
+            EpisodeKind::Train { .. } if self.sim.train_on_test_route => {
+                self.road(EpisodeKind::Test { start_m: 0.0 })
             }
             EpisodeKind::Train { episode } => {
                 if let Some((e, r)) = &self.last_train
