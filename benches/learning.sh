@@ -22,10 +22,8 @@
 # (the rounds then repeat the same drive).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-seeds=()
-while [[ $# -gt 0 && "$1" != "--" ]]; do seeds+=("$1"); shift; done
-[[ "${1:-}" == "--" ]] && shift
-[[ ${#seeds[@]} -eq 0 ]] && seeds=(1 2 3 4 5)
+source benches/lib.sh
+bench_parse "$@"
 out="${L2D_BENCH_DIR:-/tmp/l2d-learning-bench}"
 rounds="${L2D_BENCH_ROUNDS:-3}"
 jobs="${L2D_BENCH_JOBS:-1}"
@@ -42,9 +40,7 @@ one() {
 }
 running=0
 for s in "${seeds[@]}"; do
-  one "$s" "$@" &
-  running=$((running + 1))
-  if [[ "$running" -ge "$jobs" ]]; then wait -n; running=$((running - 1)); fi
+  bench_spawn one "$s" "${args[@]}"
 done
 wait
 python3 - "$out" "${seeds[@]}" <<'PY'

@@ -23,10 +23,8 @@
 # route clean, against the last policy and against the best choice knowing the test route.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-seeds=()
-while [[ $# -gt 0 && "$1" != "--" ]]; do seeds+=("$1"); shift; done
-[[ "${1:-}" == "--" ]] && shift
-[[ ${#seeds[@]} -eq 0 ]] && seeds=(1 2 3 4 5)
+source benches/lib.sh
+bench_parse "$@"
 out="${L2D_BENCH_DIR:-/tmp/l2d-selection-bench}"
 offset="${L2D_BENCH_CHECK_OFFSET:-100000}"
 episodes="${L2D_BENCH_EPISODES:-10}"
@@ -48,9 +46,7 @@ one() {
 running=0
 for s in "${seeds[@]}"; do
   for road in route check; do
-    one "$road" "$s" "$@" &
-    running=$((running + 1))
-    if [[ "$running" -ge "$jobs" ]]; then wait -n; running=$((running - 1)); fi
+    bench_spawn one "$road" "$s" "${args[@]}"
   done
 done
 wait
