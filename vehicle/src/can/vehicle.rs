@@ -472,13 +472,9 @@ impl CanVehicle {
 
     /// The odometry that completes the route, and the time limit, of an episode.
     fn episode_limits(&self, kind: EpisodeKind) -> (f32, Duration) {
-        let (length, limit) = match (&self.sim, kind) {
-            (Some(s), EpisodeKind::Test { .. }) => (s.test_route_length_m, s.time_limit_s),
-            (Some(s), EpisodeKind::Train { .. }) if s.train_on_test_route => {
-                (s.test_route_length_m, s.time_limit_s)
-            }
-            (Some(s), EpisodeKind::Train { .. }) => (s.train_road_length_m, s.time_limit_s),
-            (None, _) => (self.can.route_length_m, self.can.time_limit_s),
+        let (length, limit) = match &self.sim {
+            Some(s) => (s.road_length_m(kind), s.time_limit_s),
+            None => (self.can.route_length_m, self.can.time_limit_s),
         };
         let start = match kind {
             EpisodeKind::Test { start_m } => start_m.max(0.0),

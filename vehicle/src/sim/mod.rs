@@ -61,6 +61,17 @@ pub struct SimConfig {
     pub dynamics: DynamicsConfig,
 }
 
+impl SimConfig {
+    /// The length of an episode's road: the test route's, or a training road's (the test
+    /// route's with `train_on_test_route`).
+    pub fn road_length_m(&self, kind: EpisodeKind) -> f32 {
+        match kind {
+            EpisodeKind::Train { .. } if !self.train_on_test_route => self.train_road_length_m,
+            _ => self.test_route_length_m,
+        }
+    }
+}
+
 impl Default for SimConfig {
     fn default() -> Self {
         Self {
