@@ -71,7 +71,7 @@ def tests(road, s):
 def mpd(t):
     return t[1] / t[0] if t[0] else float("inf")
 
-route_clean = check_clean = both = chosen_clean = last_clean = oracle = 0
+route_clean = check_clean = both = chosen_clean = oracle = 0
 for s in seeds:
     r, c = tests("route", s), tests("check", s)
     last = max(r)
@@ -83,7 +83,6 @@ for s in seeds:
     route_clean += r[last][0] == 0
     check_clean += c[last][0] == 0
     both += r[last][0] == 0 and c[last][0] == 0
-    last_clean += r[last][0] == 0
     chosen_clean += r[chosen][0] == 0
     oracle += any(r[k][0] == 0 for k in eligible)
 n = len(seeds)
@@ -91,6 +90,6 @@ print(f"after {last} episodes: {route_clean}/{n} clean on the test route, {check
       f"the check road, {both}/{n} on both ({route_clean * check_clean / n:.1f} expected if "
       f"the two were independent)")
 print(f"test route clean with the policy chosen by the check road (episodes {first}-{last}): "
-      f"{chosen_clean}/{n}; with the last policy: {last_clean}/{n}; with the best choice "
+      f"{chosen_clean}/{n}; with the last policy: {route_clean}/{n}; with the best choice "
       f"knowing the test route: {oracle}/{n}")
 PY
