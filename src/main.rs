@@ -6,6 +6,7 @@ mod config;
 mod eval;
 mod headless;
 mod logging;
+mod roads_cmd;
 mod script;
 mod sim_cmd;
 mod vae_cmd;

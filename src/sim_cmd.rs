@@ -24,6 +24,9 @@ pub struct SimArgs {
 pub enum SimCommand {
     /// Write one camera frame of the test route of a seed to a PNG file.
     Render(RenderArgs),
+    /// Drive a run's policy over other routes of the simulator, a test on each (how it does
+    /// on roads it never saw).
+    Roads(crate::roads_cmd::RoadsArgs),
 }
 
 /// `l2d sim render`
@@ -110,6 +113,7 @@ pub fn parse_size(s: &str) -> anyhow::Result<(usize, usize)> {
 pub fn run_sim(args: &SimArgs, cfg: &Config) -> anyhow::Result<()> {
     match &args.command {
         SimCommand::Render(r) => render(r, cfg),
+        SimCommand::Roads(_) => unreachable!("`l2d sim roads` reads the run's config"),
     }
 }
 
