@@ -705,7 +705,7 @@ pub fn load<T: DeserializeOwned>(run: &mut RunFolder) -> Result<Loaded<T>> {
         bail!(
             "{}: differs from the config this run was checkpointed with (CRC-32 {config_crc}, \
              the checkpoint recorded {}): damaged or edited; a resumed run keeps its config \
-             (restore the file; `--set` may change the settings a resume allows)",
+             (restore the file)",
             run.dir().join(crate::runfolder::CONFIG_FILE).display(),
             m.config_crc32
         );
