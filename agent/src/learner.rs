@@ -160,6 +160,11 @@ pub struct LearnerConfig {
     /// OU mean reversion θ (paper: 0.6).
     pub ou_theta: f32,
     /// OU step standard deviation σ (paper: 0.4), the same for each action dimension.
+    /// From pixels after 10 episodes, seeds 1–20, each policy driven over the same 20 other
+    /// routes (`benches/learning.sh` with `L2D_BENCH_ROUNDS=1`, then `benches/roads.sh`):
+    /// σ 0.2 drove 48.2% of the 400 drives clean, 0.4 59.0%, 0.6 45.0% (with θ 0.3 and σ
+    /// 0.311, noise as large but smoother, 59.5%); σ 0.2's training episodes drove twice as
+    /// far as 0.4's, so the noise's states matter more than the distance.
     pub ou_sigma: f32,
     /// OU mean μ.
     pub ou_mu: f32,
