@@ -161,7 +161,9 @@ pub fn run(args: &RoadsArgs, sets: &[String]) -> Result<()> {
         )));
     }
     let Some(last) = args.first.checked_add(args.count - 1) else {
-        return Err(crate::usage("--first + --count is past the last route seed"));
+        return Err(crate::usage(
+            "--first + --count is past the last route seed",
+        ));
     };
     let (cfg, mut learner) = load(&args.run, sets)?;
     let mut routes = vec![];

@@ -62,14 +62,23 @@ fn the_runs_own_route_drives_as_its_test_task_and_other_routes_likewise() {
     let routes = r["routes"].as_array().unwrap();
     assert_eq!(routes.len(), 3);
     assert_eq!(
-        routes.iter().map(|d| d["route"].as_u64().unwrap()).collect::<Vec<_>>(),
+        routes
+            .iter()
+            .map(|d| d["route"].as_u64().unwrap())
+            .collect::<Vec<_>>(),
         [3, 4, 5]
     );
     // route 3 is the test route of seed 3: the same drive as the run's test task
     let own = &routes[0];
-    assert_eq!(own["disengagements"].as_u64().unwrap() as usize, disengagements);
+    assert_eq!(
+        own["disengagements"].as_u64().unwrap() as usize,
+        disengagements
+    );
     assert_eq!(own["first_segment_m"], test[0]["distance_m"]);
-    assert!((own["distance_m"].as_f64().unwrap() - total).abs() < 1e-3, "{own} vs {total}");
+    assert!(
+        (own["distance_m"].as_f64().unwrap() - total).abs() < 1e-3,
+        "{own} vs {total}"
+    );
     let clean = routes.iter().filter(|d| d["disengagements"] == 0).count();
     assert_eq!(r["clean"].as_u64().unwrap() as usize, clean);
     for d in routes {
@@ -77,7 +86,9 @@ fn the_runs_own_route_drives_as_its_test_task_and_other_routes_likewise() {
         assert!(!d["weather"].as_str().unwrap().is_empty());
     }
     assert!(
-        err.contains(&format!("{clean} of 3 routes (3..=5) driven without a disengagement")),
+        err.contains(&format!(
+            "{clean} of 3 routes (3..=5) driven without a disengagement"
+        )),
         "{err}"
     );
     assert_eq!(err.lines().filter(|l| l.starts_with("route ")).count(), 3);
@@ -107,13 +118,19 @@ fn bad_roads_arguments_say_what_is_wrong() {
     let missing = scratch("roads-missing");
     let (code, _, err) = l2d(&["sim", "roads", "--run", missing.to_str().unwrap()]);
     assert_eq!(code, 1);
-    assert!(err.contains("holds no run: config.json is missing"), "{err}");
+    assert!(
+        err.contains("holds no run: config.json is missing"),
+        "{err}"
+    );
     assert_eq!(err.lines().count(), 1, "{err}");
 
     let run = short_run("roads-args");
     let r = run.to_str().unwrap();
     let cases: [(&[&str], &str); 3] = [
-        (&["sim", "roads", "--run", r, "--count", "0"], "invalid --count 0"),
+        (
+            &["sim", "roads", "--run", r, "--count", "0"],
+            "invalid --count 0",
+        ),
         (
             &["sim", "roads", "--run", r, "--config", "x.json"],
             "drives with the run's config.json",
