@@ -26,6 +26,14 @@ fn short_run(name: &str) -> std::path::PathBuf {
     dir
 }
 
+/// `l2d sim roads --run RUN EXTRA...`: its exit code and stderr.
+fn roads(run: &std::path::Path, extra: &[&str]) -> (i32, String) {
+    let mut args = vec!["sim", "roads", "--run", run.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let (code, _, err) = l2d(&args);
+    (code, err)
+}
+
 fn json(path: &std::path::Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
@@ -45,18 +53,17 @@ fn the_runs_own_route_drives_as_its_test_task_and_other_routes_likewise() {
     let before = std::fs::read(run.join("summary.json")).unwrap();
 
     let out = run.join("roads.json");
-    let (code, _, err) = l2d(&[
-        "sim",
-        "roads",
-        "--run",
-        run.to_str().unwrap(),
-        "--first",
-        "3",
-        "--count",
-        "3",
-        "--json",
-        out.to_str().unwrap(),
-    ]);
+    let (code, err) = roads(
+        &run,
+        &[
+            "--first",
+            "3",
+            "--count",
+            "3",
+            "--json",
+            out.to_str().unwrap(),
+        ],
+    );
     assert_eq!(code, 0, "{err}");
     let r = json(&out);
     let routes = r["routes"].as_array().unwrap();
@@ -96,18 +103,10 @@ fn the_runs_own_route_drives_as_its_test_task_and_other_routes_likewise() {
     assert_eq!(before, std::fs::read(run.join("summary.json")).unwrap());
 
     // a setting over the run's config: the same route in another light
-    let (code, _, err) = l2d(&[
-        "sim",
-        "roads",
-        "--run",
-        run.to_str().unwrap(),
-        "--first",
-        "3",
-        "--count",
-        "1",
-        "--set",
-        "sim.weather=dusk",
-    ]);
+    let (code, err) = roads(
+        &run,
+        &["--first", "3", "--count", "1", "--set", "sim.weather=dusk"],
+    );
     assert_eq!(code, 0, "{err}");
     assert!(err.contains("route 3 (dusk)"), "{err}");
     std::fs::remove_dir_all(&run).ok();
@@ -116,7 +115,7 @@ fn the_runs_own_route_drives_as_its_test_task_and_other_routes_likewise() {
 #[test]
 fn bad_roads_arguments_say_what_is_wrong() {
     let missing = scratch("roads-missing");
-    let (code, _, err) = l2d(&["sim", "roads", "--run", missing.to_str().unwrap()]);
+    let (code, err) = roads(&missing, &[]);
     assert_eq!(code, 1);
     assert!(
         err.contains("holds no run: config.json is missing"),
@@ -125,23 +124,13 @@ fn bad_roads_arguments_say_what_is_wrong() {
     assert_eq!(err.lines().count(), 1, "{err}");
 
     let run = short_run("roads-args");
-    let r = run.to_str().unwrap();
     let cases: [(&[&str], &str); 3] = [
-        (
-            &["sim", "roads", "--run", r, "--count", "0"],
-            "invalid --count 0",
-        ),
-        (
-            &["sim", "roads", "--run", r, "--config", "x.json"],
-            "drives with the run's config.json",
-        ),
-        (
-            &["sim", "roads", "--run", r, "--set", "learner.hidden=9"],
-            "model.safetensors",
-        ),
+        (&["--count", "0"], "invalid --count 0"),
+        (&["--config", "x.json"], "drives with the run's config.json"),
+        (&["--set", "learner.hidden=9"], "model.safetensors"),
     ];
     for (args, want) in cases {
-        let (code, _, err) = l2d(args);
+        let (code, err) = roads(&run, args);
         assert!(err.contains(want), "{args:?}: {err}");
         assert_eq!(err.lines().count(), 1, "{args:?}: {err}");
         let expected = if want == "model.safetensors" { 1 } else { 2 };
