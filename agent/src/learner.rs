@@ -262,7 +262,8 @@ pub struct LearnerConfig {
     /// 21–40 (means 205.1 and 225.9 m per disengagement), 0.2 on 14 and 15 (207.7 and
     /// 215.5). On seeds 41–60 (2026-12-18) 0.1 gave 12 (174.4) and 0.2 14 (212.5), so 46
     /// against 43 of 60; of the 21 seeds where the two differ, 12 favour 0.1 and 9 favour
-    /// 0.2. The default stays.
+    /// 0.2. Over 20 other routes per policy (seeds 1–20, `benches/roads.sh`) 0.1 drove 54.8%
+    /// of the 400 drives clean, 0.2 59.0%. The default stays.
     pub target_noise: f32,
     /// TD3 target policy smoothing: the noise is clipped to ± this.
     pub target_noise_clip: f32,
