@@ -1,4 +1,5 @@
-//! The simulator's command-line tools: `l2d sim render` (one camera frame to a PNG), and
+//! The simulator's command-line tools: `l2d sim render` (one camera frame to a PNG; `l2d
+//! sim roads`, a run's policy over other routes, is [`crate::roads_cmd`]), and
 //! `l2d bench` (the simulator's steps/s here; the learner's figures measured by
 //! `l2d_agent::bench`). Argument checking happens here so that a bad value gives
 //! one line on stderr and exit code 2.

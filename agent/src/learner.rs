@@ -282,8 +282,8 @@ pub struct LearnerConfig {
     /// 1.6 m on every seed). The penalty keeps the actor where the critic has no clear
     /// preference. Truth-state proxy: without it one seed of five still saturated. From
     /// pixels, seeds 1–20 after 10 episodes, each policy over 20 other routes
-    /// (`benches/roads.sh`): 0.3 drove 59.0% of the 400 drives clean, 0.1 63.2%, a gap
-    /// within the spread of 20 seeds.
+    /// (`benches/roads.sh`): 0.3 drove 59.0% of the 400 drives clean, 0.1 63.2%; on seeds
+    /// 21–27 67.1% and 55.7%, so over seeds 1–27 the same (330 and 331 of 540).
     pub actor_pre_tanh_l2: f32,
     /// Pixels only: the learning rate of an auxiliary reconstruction loss (SAC-AE, Yarats et
     /// al.; 0: off, the paper). A decoder mirroring the conv encoder
