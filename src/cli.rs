@@ -202,22 +202,8 @@ pub fn dispatch(cli: Cli) -> Result<ExitCode> {
             };
             crate::headless::run(origin, tasks, &run)
         }
-        Some(Cmd::Sim(crate::sim_cmd::SimArgs {
-            command: crate::sim_cmd::SimCommand::Roads(r),
-        })) => {
-            if let Some(f) = &cli.config.config {
-                return Err(crate::usage(format!(
-                    "`l2d sim roads` drives with the run's config.json: drop --config {} \
-                     (--set still applies over it)",
-                    f.display()
-                )));
-            }
-            crate::roads_cmd::run(&r, &cli.config.set)?;
-            Ok(ExitCode::SUCCESS)
-        }
         Some(Cmd::Sim(a)) => {
-            let cfg = load_config(&cli.config, None)?;
-            crate::sim_cmd::run_sim(&a, &cfg).map_err(|e| crate::usage(format!("{e:#}")))?;
+            crate::sim_cmd::run_sim(&a, &cli.config)?;
             Ok(ExitCode::SUCCESS)
         }
         Some(Cmd::Bench(a)) => {

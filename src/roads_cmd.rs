@@ -15,14 +15,14 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use l2d_agent::checkpoint::MODEL;
-use l2d_agent::policy::ActionScale;
+use l2d_agent::policy::{ActionScale, LearnedPolicy, Policy};
 use l2d_agent::runfolder::CONFIG_FILE;
-use l2d_agent::workflow::StateKind;
-use l2d_agent::{Learner, Obs, ObsSpec};
+use l2d_agent::workflow::{StateKind, TestDrive, end_segment};
+use l2d_vehicle::Vehicle;
 use l2d_vehicle::sim::{SimConfig, SimVehicle};
-use l2d_vehicle::{EpisodeEnd, EpisodeKind, Vehicle};
 use serde::Serialize;
 
+use crate::cli::ConfigArgs;
 use crate::config::Config;
 
 /// `l2d sim roads`
@@ -68,8 +68,8 @@ pub struct RoadsReport {
     pub routes: Vec<RouteDrive>,
 }
 
-/// The run's config (with `sets` applied over it) and its learner with the saved weights.
-pub fn load(run: &Path, sets: &[String]) -> Result<(Config, Learner)> {
+/// The run's config (with `sets` applied over it) and its policy with the saved weights.
+pub fn load(run: &Path, sets: &[String]) -> Result<(Config, Policy)> {
     let cfg_path = run.join(CONFIG_FILE);
     if !cfg_path.exists() {
         bail!("{} holds no run: {} is missing", run.display(), CONFIG_FILE);
@@ -89,18 +89,14 @@ pub fn load(run: &Path, sets: &[String]) -> Result<(Config, Learner)> {
             weights.display()
         );
     }
-    let spec = ObsSpec {
-        image: Some((3, cfg.camera.height, cfg.camera.width)),
-        scalars: 2,
-        action_dim: 2,
-    };
-    let mut learner = Learner::new(&cfg.learner, spec, cfg.seed)?;
-    learner.load_weights(&weights)?;
-    Ok((cfg, learner))
+    let mut policy =
+        LearnedPolicy::new(&cfg.learner, cfg.camera.width, cfg.camera.height, cfg.seed)?;
+    policy.load_weights(&weights)?;
+    Ok((cfg, Policy::Learned(Box::new(policy))))
 }
 
-/// Drive the test of route `route` with `learner`'s noise-free policy.
-pub fn drive_route(cfg: &Config, learner: &mut Learner, route: u64) -> Result<RouteDrive> {
+/// Drive the test of route `route` with `policy`, noise-free, as the test task does.
+pub fn drive_route(cfg: &Config, policy: &mut Policy, route: u64) -> Result<RouteDrive> {
     let sim = SimConfig {
         test_route_seed: Some(route),
         ..cfg.sim.clone()
@@ -109,23 +105,21 @@ pub fn drive_route(cfg: &Config, learner: &mut Learner, route: u64) -> Result<Ro
     let scale = ActionScale {
         max_setpoint_kmh: cfg.control.max_setpoint_kmh,
     };
-    let (mut start_m, mut disengagements, mut first_segment_m) = (0.0f32, 0u32, None);
-    let mut weather = String::new();
-    for segment in 0..cfg.agent.test_max_disengagements.max(1) {
-        let mut obs = car.wait_for_reset(EpisodeKind::Test { start_m })?;
-        if segment == 0 {
+    let mut test = TestDrive::new(cfg.agent.test_max_disengagements);
+    let (mut first_segment_m, mut weather) = (None, String::new());
+    loop {
+        let mut obs = car.wait_for_reset(test.kind())?;
+        if test.segment() == 0 {
             weather = car
                 .world()
                 .context("the simulator has a world after a reset")?
                 .weather()
                 .to_string();
         }
-        learner.begin_episode();
+        policy.begin_episode();
         let mut distance = 0.0f32;
         let end = loop {
-            let scalars = scale.scalars(&obs);
-            let a = learner.act(&Obs::with_image(&obs.image, &scalars), false)?;
-            let step = car.step(scale.to_action(&a))?;
+            let step = car.step(policy.act(&obs, false, &scale)?)?;
             distance += step.reward_m;
             obs = step.obs;
             if let Some(end) = step.end {
@@ -133,27 +127,31 @@ pub fn drive_route(cfg: &Config, learner: &mut Learner, route: u64) -> Result<Ro
             }
         };
         first_segment_m.get_or_insert(distance);
-        start_m += distance.max(0.0);
-        if end != EpisodeEnd::RouteComplete {
-            car.stop()?;
-        }
-        if !end.is_disengagement() {
+        end_segment(&mut car, end)?;
+        if !test.finished(distance, end.is_disengagement()) {
             break;
         }
-        disengagements += 1;
     }
     Ok(RouteDrive {
         route,
         weather,
-        disengagements,
-        distance_m: start_m,
+        disengagements: test.disengagements(),
+        distance_m: test.start_m(),
         first_segment_m: first_segment_m.unwrap_or(0.0),
     })
 }
 
-/// Run `l2d sim roads` with the run's config and `sets` over it (e.g.
-/// `sim.weather=rain`): one line per route and a summary on stderr, the JSON if asked.
-pub fn run(args: &RoadsArgs, sets: &[String]) -> Result<()> {
+/// Run `l2d sim roads` with the run's config and the command line's `--set` over it (e.g.
+/// `sim.weather=rain`; `--config` is refused): one line per route and a summary on stderr,
+/// the JSON if asked.
+pub fn run(args: &RoadsArgs, config: &ConfigArgs) -> Result<()> {
+    if let Some(f) = &config.config {
+        return Err(crate::usage(format!(
+            "`l2d sim roads` drives with the run's config.json: drop --config {} \
+             (--set still applies over it)",
+            f.display()
+        )));
+    }
     if args.count == 0 || args.count > 10_000 {
         return Err(crate::usage(format!(
             "invalid --count {}: expected 1 to 10000",
@@ -165,10 +163,10 @@ pub fn run(args: &RoadsArgs, sets: &[String]) -> Result<()> {
             "--first + --count is past the last route seed",
         ));
     };
-    let (cfg, mut learner) = load(&args.run, sets)?;
+    let (cfg, mut policy) = load(&args.run, &config.set)?;
     let mut routes = vec![];
     for route in args.first..=last {
-        let d = drive_route(&cfg, &mut learner, route)?;
+        let d = drive_route(&cfg, &mut policy, route)?;
         let how = if d.disengagements == 0 {
             "clean".to_string()
         } else {

@@ -110,11 +110,15 @@ pub fn parse_size(s: &str) -> anyhow::Result<(usize, usize)> {
     Ok((w, h))
 }
 
-/// Run `l2d sim ...`.
-pub fn run_sim(args: &SimArgs, cfg: &Config) -> anyhow::Result<()> {
+/// Run `l2d sim ...` with the command line's config options: `render` loads the config
+/// they give, `roads` the run's own `config.json` with their `--set` over it.
+pub fn run_sim(args: &SimArgs, config: &crate::cli::ConfigArgs) -> anyhow::Result<()> {
     match &args.command {
-        SimCommand::Render(r) => render(r, cfg),
-        SimCommand::Roads(_) => unreachable!("`l2d sim roads` reads the run's config"),
+        SimCommand::Render(r) => {
+            let cfg = crate::cli::load_config(config, None)?;
+            render(r, &cfg).map_err(|e| crate::usage(format!("{e:#}")))
+        }
+        SimCommand::Roads(r) => crate::roads_cmd::run(r, config),
     }
 }
 

@@ -138,6 +138,12 @@ impl LearnedPolicy {
     pub fn learner(&self) -> &Learner {
         &self.learner
     }
+
+    /// Load network weights a run saved (`checkpoint/model.safetensors`, see
+    /// [`Learner::load_weights`]); the replay, noise and optimiser state stay as they are.
+    pub fn load_weights(&mut self, path: &std::path::Path) -> Result<()> {
+        self.learner.load_weights(path)
+    }
 }
 
 /// What the optimisation after a training episode did.

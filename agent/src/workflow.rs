@@ -105,6 +105,75 @@ impl Default for AgentConfig {
     }
 }
 
+/// The test task's rule for one drive over the test route: the first segment starts at
+/// the route's start; after a disengagement the next starts where the car was taken over,
+/// until the route is complete, `max_disengagements` segments have been driven (at least
+/// one), or a segment ends for another reason (the time limit). The agent's test task and
+/// `l2d sim roads` both follow it.
+#[derive(Clone, Copy, Debug)]
+pub struct TestDrive {
+    max_segments: u32,
+    segment: u32,
+    start_m: f32,
+    disengagements: u32,
+}
+
+impl TestDrive {
+    /// A test drive of at most `max_disengagements` segments (at least one).
+    pub fn new(max_disengagements: u32) -> Self {
+        Self {
+            max_segments: max_disengagements.max(1),
+            segment: 0,
+            start_m: 0.0,
+            disengagements: 0,
+        }
+    }
+
+    /// The segment to drive next, from 0.
+    pub fn segment(&self) -> u32 {
+        self.segment
+    }
+
+    /// Where the next segment starts, metres along the route (after the whole drive: the
+    /// metres driven over all its segments).
+    pub fn start_m(&self) -> f32 {
+        self.start_m
+    }
+
+    /// The episode to reset the vehicle for: the test route from [`TestDrive::start_m`].
+    pub fn kind(&self) -> EpisodeKind {
+        EpisodeKind::Test {
+            start_m: self.start_m,
+        }
+    }
+
+    /// The disengagements so far.
+    pub fn disengagements(&self) -> u32 {
+        self.disengagements
+    }
+
+    /// Record the segment just driven (`distance_m` metres, ended by a disengagement or
+    /// not); `true` when another segment follows.
+    pub fn finished(&mut self, distance_m: f32, disengagement: bool) -> bool {
+        self.start_m += distance_m.max(0.0);
+        self.disengagements += u32::from(disengagement);
+        let go_on = disengagement && self.segment + 1 < self.max_segments;
+        if go_on {
+            self.segment += 1;
+        }
+        go_on
+    }
+}
+
+/// End a segment on `vehicle`: stop the car unless it completed the route (where it rolls
+/// to rest under its own controller).
+pub fn end_segment(vehicle: &mut dyn Vehicle, end: EpisodeEnd) -> Result<()> {
+    if end != EpisodeEnd::RouteComplete {
+        vehicle.stop()?;
+    }
+    Ok(())
+}
+
 /// Everything the agent thread needs to start.
 pub struct AgentSetup {
     /// Workflow settings.
@@ -817,29 +886,27 @@ impl Agent {
 
     fn test(&mut self) -> Result<Outcome> {
         let index = self.counters.test_drives;
-        let mut start_m = 0.0f32;
-        let mut segment = 0u32;
+        let mut test = TestDrive::new(self.config.test_max_disengagements);
         loop {
+            let (segment, start_m) = (test.segment(), test.start_m());
             self.emit(Event::WaitingForReset {
                 task: EpisodeTask::Test,
                 index,
                 segment,
                 start_m,
             });
-            let obs = self.vehicle.wait_for_reset(EpisodeKind::Test { start_m })?;
+            let obs = self.vehicle.wait_for_reset(test.kind())?;
             self.policy.begin_episode();
             let record = match self.drive(obs, EpisodeTask::Test, index, segment, start_m, false)? {
                 Driven::Ended(r) => r,
                 Driven::Interrupted => return Ok(Outcome::Interrupted),
             };
             self.emit(Event::EpisodeEnded(record.clone()));
-            let go_on = record.disengagement && segment + 1 < self.config.test_max_disengagements;
-            start_m += record.distance_m.max(0.0);
+            let go_on = test.finished(record.distance_m, record.disengagement);
             self.records.push(record);
             if !go_on {
                 break;
             }
-            segment += 1;
         }
         self.counters.test_drives += 1;
         Ok(Outcome::Finished)
@@ -917,9 +984,7 @@ impl Agent {
                 break end;
             }
         };
-        if end != EpisodeEnd::RouteComplete {
-            self.vehicle.stop()?;
-        }
+        end_segment(self.vehicle.as_mut(), end)?;
         let record = EpisodeRecord {
             task,
             index,

@@ -245,6 +245,33 @@ fn a_test_drive_continues_after_each_disengagement_until_the_route_ends() {
     std::fs::remove_dir_all(dir).ok();
 }
 
+/// The test task's continuation rule, on its own: each segment starts where the last was
+/// taken over; the drive ends at the segment limit or an end that is no disengagement.
+#[test]
+fn a_test_drive_stops_at_its_segment_limit_or_a_clean_end() {
+    use l2d_vehicle::EpisodeKind;
+    let mut t = workflow::TestDrive::new(3);
+    assert_eq!(
+        (t.segment(), t.kind()),
+        (0, EpisodeKind::Test { start_m: 0.0 })
+    );
+    assert!(t.finished(10.0, true));
+    assert_eq!((t.segment(), t.start_m()), (1, 10.0));
+    assert!(t.finished(5.0, true));
+    assert!(!t.finished(7.0, true), "the third segment is the last");
+    assert_eq!((t.disengagements(), t.start_m()), (3, 22.0));
+
+    let mut clean = workflow::TestDrive::new(3);
+    assert!(clean.finished(4.0, true));
+    assert!(!clean.finished(246.0, false), "the route is complete");
+    assert_eq!((clean.disengagements(), clean.start_m()), (1, 250.0));
+
+    // No limit set still drives one segment; a negative distance moves nothing.
+    let mut one = workflow::TestDrive::new(0);
+    assert!(!one.finished(-0.1, true));
+    assert_eq!((one.disengagements(), one.start_m()), (1, 0.0));
+}
+
 #[test]
 fn the_zero_policy_drives_straight_through() {
     let (h, dir) = start("zero", PolicyKind::Zero);
