@@ -247,6 +247,98 @@ fn a_run_killed_at_any_moment_resumes_bit_identical() {
     std::fs::remove_dir_all(&reference).ok();
 }
 
+/// `learner.ensemble = 2`: undo is exact (the policy after `train*2,undo,train` is the one
+/// after `train*2`), a run killed while the second member optimises resumes bit-identical,
+/// and `l2d sim roads` loads both members and drives the test route as the test task did.
+#[test]
+fn an_ensemble_undoes_resumes_and_reloads_exactly() {
+    let ensemble = |dir: &Path, tasks: &str| {
+        let mut a = new_run(dir, tasks);
+        a.extend(["--set".to_string(), "learner.ensemble=2".to_string()]);
+        a
+    };
+    let reference = scratch("ens-ref");
+    run_ok(&ensemble(&reference, TASKS));
+    let plain = scratch("ens-plain");
+    run_ok(&ensemble(&plain, "train*2,test"));
+    let (rm, re, _) = outcome(&reference);
+    assert!(rm == outcome(&plain).0, "undo + redo changed the weights");
+    let test_of = |e: &serde_json::Value| -> Vec<serde_json::Value> {
+        let e = e.as_array().unwrap();
+        e.iter().filter(|e| e["task"] == "test").cloned().collect()
+    };
+    assert_eq!(test_of(&re), test_of(&outcome(&plain).1));
+    // Both members' networks are in the file, the second prefixed.
+    let header_len = u64::from_le_bytes(rm[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&rm[8..8 + header_len]).unwrap();
+    let names: Vec<&String> = header.as_object().unwrap().keys().collect();
+    assert!(names.iter().any(|n| n.starts_with("actor.")), "{names:?}");
+    assert!(
+        names.iter().any(|n| n.starts_with("member1.actor.")),
+        "{names:?}"
+    );
+    assert!(
+        !names.iter().any(|n| n.starts_with("member2.")),
+        "{names:?}"
+    );
+    let single = scratch("ens-single");
+    run_ok(&new_run(&single, "train*2,test"));
+    assert!(
+        rm != outcome(&single).0,
+        "the ensemble is not the single learner"
+    );
+
+    // Optimisation of 20 steps per member: pass 30 is inside the second member's.
+    let dir = scratch("ens-kill");
+    run_until(&ensemble(&dir, TASKS), "optimise:30", None).kill();
+    let (code, err) = resume(&dir);
+    assert_eq!(code, 0, "resume failed:\n{err}");
+    assert_same(&reference, &dir, "killed while the second member optimised");
+
+    // sim roads: the run's own route (seed 3) drives as its test task did.
+    let (code, err) = l2d(&[
+        "sim",
+        "roads",
+        "--run",
+        reference.to_str().unwrap(),
+        "--first",
+        "3",
+        "--count",
+        "1",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let tests = test_of(&re);
+    let dis = tests.iter().filter(|e| e["disengagement"] == true).count();
+    let want = if dis == 0 {
+        "clean".to_string()
+    } else {
+        format!("{dis} disengagements")
+    };
+    assert!(
+        err.contains("route 3 (") && err.contains(&want),
+        "{want}: {err}"
+    );
+    // A policy of another size refuses the file.
+    let (code, err) = l2d(&[
+        "sim",
+        "roads",
+        "--run",
+        reference.to_str().unwrap(),
+        "--count",
+        "1",
+        "--set",
+        "learner.ensemble=1",
+    ]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("holds networks this policy does not have"),
+        "{err}"
+    );
+    for d in [reference, plain, single, dir] {
+        std::fs::remove_dir_all(d).ok();
+    }
+}
+
 #[test]
 fn undo_and_more_tasks_work_across_a_resume() {
     let reference = scratch("undo-ref");

@@ -194,6 +194,12 @@ pub struct LearnerConfig {
     /// 128 units 2 of 5; with `policy_delay` 2 (the default now), 32 units 5 of 10 and 64
     /// units 12 of 20. The figures quoted at the other fields were measured with 8.
     pub hidden: usize,
+    /// Members of the learned policy from pixels (`agent.state = "pixels"`): K learners,
+    /// each with its own networks, Adam, replay buffer and generators, all storing the same
+    /// transitions and optimised in turn after each training episode; the policy drives
+    /// with the mean of their actions ([`crate::policy::LearnedPolicy`]). K multiplies the
+    /// optimisation time, the replay memory and an undo snapshot's cost. 1: one learner.
+    pub ensemble: usize,
     /// Bound of the uniform initialisation of the heads' output layers (Lillicrap et al.:
     /// 3e-3).
     pub final_init: f32,
@@ -328,6 +334,7 @@ impl Default for LearnerConfig {
             conv_layers: 4,
             mlp_encoder: vec![],
             hidden: 64,
+            ensemble: 1,
             final_init: 3e-3,
             layer_norm: true,
             augment_pad: 4,
@@ -866,6 +873,18 @@ impl Learner {
         })
     }
 
+    /// One step of the exploration noise times [`Learner::noise_scale`], as
+    /// [`Learner::act`] adds it to the actor's action (an ensemble adds member 0's to the
+    /// members' mean action).
+    pub fn noise_step(&mut self) -> Vec<f32> {
+        let scale = self.noise_scale();
+        self.noise
+            .step(&mut self.rng_noise)
+            .iter()
+            .map(|x| scale * x)
+            .collect()
+    }
+
     /// The actor's noise-free action for `obs`.
     pub fn policy(&self, obs: &Obs) -> Result<Vec<f32>> {
         self.check_obs(obs)?;
@@ -1319,17 +1338,25 @@ impl Learner {
         Ok(())
     }
 
-    fn named_tensors(&self) -> HashMap<String, Tensor> {
+    /// Every network (online and target) by name, each name after `prefix` (see
+    /// [`Learner::save_weights`]).
+    pub fn named_tensors(&self, prefix: &str) -> HashMap<String, Tensor> {
         let mut m = HashMap::new();
         for (g, t) in self.groups().zip(self.targets()) {
             for ((p, v), tt) in g.specs.iter().zip(&g.vars).zip(&t.tensors) {
-                m.insert(format!("{}.{}", g.name, p.name), v.as_tensor().detach());
-                m.insert(format!("target.{}.{}", g.name, p.name), tt.clone());
+                m.insert(
+                    format!("{prefix}{}.{}", g.name, p.name),
+                    v.as_tensor().detach(),
+                );
+                m.insert(format!("{prefix}target.{}.{}", g.name, p.name), tt.clone());
             }
         }
         if let Some(a) = &self.aux {
             for (p, v) in a.dec.specs.iter().zip(&a.dec.vars) {
-                m.insert(format!("{}.{}", a.dec.name, p.name), v.as_tensor().detach());
+                m.insert(
+                    format!("{prefix}{}.{}", a.dec.name, p.name),
+                    v.as_tensor().detach(),
+                );
             }
         }
         m
@@ -1340,7 +1367,7 @@ impl Learner {
     /// `target.encoder.conv0.weight`, ... (and `decoder.dec_fc.weight`, ... with the
     /// auxiliary decoder, which has no target).
     pub fn save_weights(&self, path: &Path) -> Result<()> {
-        candle_core::safetensors::save(&self.named_tensors(), path)
+        candle_core::safetensors::save(&self.named_tensors(""), path)
             .with_context(|| format!("writing the network weights to {}", path.display()))
     }
 
@@ -1349,14 +1376,25 @@ impl Learner {
     pub fn load_weights(&mut self, path: &Path) -> Result<()> {
         let ctx = || format!("reading the network weights from {}", path.display());
         let mut file = candle_core::safetensors::load(path, &Device::Cpu).with_context(ctx)?;
+        self.take_weights(&mut file, "", &path.display().to_string())
+    }
+
+    /// Set every network from the tensors named `prefix` + [`Learner::save_weights`]'s
+    /// names, removing them from `file` (`source` names the file in errors).
+    pub fn take_weights(
+        &mut self,
+        file: &mut HashMap<String, Tensor>,
+        prefix: &str,
+        source: &str,
+    ) -> Result<()> {
         let mut take = |name: String, shape: &[usize]| -> Result<Vec<f32>> {
+            let name = format!("{prefix}{name}");
             let t = file
                 .remove(&name)
-                .with_context(|| format!("{}: no tensor {name}", path.display()))?;
+                .with_context(|| format!("{source}: no tensor {name}"))?;
             ensure!(
                 t.dims() == shape,
-                "{}: {name} has shape {:?}, this learner needs {shape:?}",
-                path.display(),
+                "{source}: {name} has shape {:?}, this learner needs {shape:?}",
                 t.dims()
             );
             Ok(t.flatten_all()?.to_vec1::<f32>()?)

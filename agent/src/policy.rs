@@ -4,7 +4,10 @@
 //! exact undo, can be snapshotted and restored.
 //! DDPG on a VAE's latent (`agent.state = "vae"`) is [`VaePolicy`], in [`crate::vae`].
 
-use anyhow::Result;
+use std::collections::HashMap;
+use std::path::Path;
+
+use anyhow::{Context, Result};
 use l2d_vehicle::{Action, Observation};
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
@@ -116,33 +119,131 @@ impl RandomPolicy {
 }
 
 /// The learned policy: DDPG's actor (plus exploration noise in training episodes), learning
-/// from every training episode.
+/// from every training episode. With `LearnerConfig::ensemble` K > 1 it is K learners, each
+/// with its own networks, optimiser, replay buffer and generators (member `i` seeded from
+/// the run's seed and `i`; member 0 is the single learner's), all storing the same
+/// transitions and optimised after each training episode; the action is the mean of their
+/// actors' actions, plus member 0's exploration noise in training episodes.
 pub struct LearnedPolicy {
-    learner: Learner,
+    members: Vec<Learner>,
 }
 
 impl LearnedPolicy {
-    /// A new learner for `width`×`height` RGB frames plus the two measured scalars.
+    /// A new learner (or `cfg.ensemble` of them) for `width`×`height` RGB frames plus the
+    /// two measured scalars.
     pub fn new(cfg: &LearnerConfig, width: usize, height: usize, seed: u64) -> Result<Self> {
         let spec = ObsSpec {
             image: Some((3, height, width)),
             scalars: 2,
             action_dim: 2,
         };
-        Ok(Self {
-            learner: Learner::new(cfg, spec, seed)?,
-        })
+        let members = (0..cfg.ensemble.max(1) as u64)
+            .map(|i| Learner::new(cfg, spec, member_seed(seed, i)))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self { members })
     }
 
-    /// The learner.
+    /// The learner (member 0 of an ensemble: its counters, noise and losses stand for all).
     pub fn learner(&self) -> &Learner {
-        &self.learner
+        &self.members[0]
     }
 
-    /// Load network weights a run saved (`checkpoint/model.safetensors`, see
-    /// [`Learner::load_weights`]); the replay, noise and optimiser state stay as they are.
-    pub fn load_weights(&mut self, path: &std::path::Path) -> Result<()> {
-        self.learner.load_weights(path)
+    /// Every member of the ensemble (one without).
+    pub fn members(&self) -> &[Learner] {
+        &self.members
+    }
+
+    /// Write every member's networks to `path` (safetensors): member 0's under the names
+    /// of [`Learner::save_weights`], member `i`'s prefixed `member{i}.`.
+    pub fn save_weights(&self, path: &Path) -> Result<()> {
+        let mut all = HashMap::new();
+        for (i, m) in self.members.iter().enumerate() {
+            all.extend(m.named_tensors(&member_prefix(i)));
+        }
+        candle_core::safetensors::save(&all, path)
+            .with_context(|| format!("writing the network weights to {}", path.display()))
+    }
+
+    /// Load network weights a run saved (`checkpoint/model.safetensors`, written by
+    /// [`LearnedPolicy::save_weights`]); the replay, noise and optimiser state stay as they
+    /// are. The file must hold this ensemble's members.
+    pub fn load_weights(&mut self, path: &Path) -> Result<()> {
+        let mut file = candle_core::safetensors::load(path, &candle_core::Device::Cpu)
+            .with_context(|| format!("reading the network weights from {}", path.display()))?;
+        for (i, m) in self.members.iter_mut().enumerate() {
+            m.take_weights(&mut file, &member_prefix(i), &path.display().to_string())?;
+        }
+        anyhow::ensure!(
+            file.is_empty(),
+            "{}: holds networks this policy does not have (a larger ensemble? `learner.ensemble` is {})",
+            path.display(),
+            self.members.len()
+        );
+        Ok(())
+    }
+
+    fn act(&mut self, obs: &Obs, explore: bool) -> Result<Vec<f32>> {
+        let (first, rest) = self.members.split_first_mut().expect("one member");
+        if rest.is_empty() || (explore && first.exploring()) {
+            return first.act(obs, explore);
+        }
+        let mut a = first.policy(obs)?;
+        for m in rest.iter() {
+            for (x, y) in a.iter_mut().zip(m.policy(obs)?) {
+                *x += y;
+            }
+        }
+        let k = self.members.len() as f32;
+        a.iter_mut().for_each(|x| *x /= k);
+        if explore {
+            let first = &mut self.members[0];
+            for (x, n) in a.iter_mut().zip(first.noise_step()) {
+                *x = (*x + n).clamp(-1.0, 1.0);
+            }
+        }
+        Ok(a)
+    }
+
+    /// Optimise every member in turn; `progress` sees the steps counted over all of them.
+    /// The report is member 0's.
+    fn optimise(
+        &mut self,
+        progress: &mut dyn FnMut(&OptimiseStep) -> bool,
+    ) -> Result<OptimiseReport> {
+        let k = self.members.len() as u32;
+        let mut first = None;
+        for (i, m) in self.members.iter_mut().enumerate() {
+            let r = m.optimise(&mut |s: &OptimiseStep| {
+                let mut s = *s;
+                s.step += i as u32 * s.total;
+                s.total *= k;
+                progress(&s)
+            })?;
+            let stopped = r.stopped_early;
+            first.get_or_insert(r);
+            if stopped {
+                break;
+            }
+        }
+        Ok(first.expect("one member"))
+    }
+}
+
+/// The seed of ensemble member `i` (member 0: the run's seed itself).
+fn member_seed(seed: u64, i: u64) -> u64 {
+    if i == 0 {
+        seed
+    } else {
+        seed.wrapping_add(i.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+    }
+}
+
+/// The weight-name prefix of ensemble member `i`.
+fn member_prefix(i: usize) -> String {
+    if i == 0 {
+        String::new()
+    } else {
+        format!("member{i}.")
     }
 }
 
@@ -179,6 +280,8 @@ pub enum PolicySnapshot {
     Learned(Box<LearnerSnapshot>),
     /// The VAE (weights, Adam, generator, its frames) and the latent learner.
     Vae(Box<VaePolicySnapshot>),
+    /// Every member of an ensemble (`learner.ensemble` > 1), in order.
+    Ensemble(Vec<LearnerSnapshot>),
 }
 
 impl Policy {
@@ -187,7 +290,7 @@ impl Policy {
         match self {
             Policy::Zero(_) => {}
             Policy::Random(p) => p.begin_episode(),
-            Policy::Learned(p) => p.learner.begin_episode(),
+            Policy::Learned(p) => p.members.iter_mut().for_each(Learner::begin_episode),
             Policy::Vae(p) => p.begin_episode(),
         }
     }
@@ -199,9 +302,7 @@ impl Policy {
             Policy::Random(p) => scale.to_action(&p.act()),
             Policy::Learned(p) => {
                 let scalars = scale.scalars(obs);
-                let a = p
-                    .learner
-                    .act(&Obs::with_image(&obs.image, &scalars), explore)?;
+                let a = p.act(&Obs::with_image(&obs.image, &scalars), explore)?;
                 scale.to_action(&a)
             }
             Policy::Vae(p) => scale.to_action(&p.act(obs, explore, scale)?),
@@ -222,13 +323,15 @@ impl Policy {
         match self {
             Policy::Learned(p) => {
                 let (s, s2) = (scale.scalars(obs), scale.scalars(next));
-                p.learner.remember(
-                    &Obs::with_image(&obs.image, &s),
-                    &scale.normalise(applied),
-                    reward,
-                    &Obs::with_image(&next.image, &s2),
-                    done,
-                )?;
+                for m in &mut p.members {
+                    m.remember(
+                        &Obs::with_image(&obs.image, &s),
+                        &scale.normalise(applied),
+                        reward,
+                        &Obs::with_image(&next.image, &s2),
+                        done,
+                    )?;
+                }
             }
             Policy::Vae(p) => {
                 p.remember(obs, scale.normalise(applied), reward, next, done, scale)?
@@ -242,8 +345,8 @@ impl Policy {
     pub fn end_training_episode(&mut self) -> bool {
         match self {
             Policy::Learned(p) => {
-                p.learner.end_training_episode();
-                !p.learner.exploring()
+                p.members.iter_mut().for_each(Learner::end_training_episode);
+                !p.learner().exploring()
             }
             Policy::Vae(p) => p.end_training_episode(),
             _ => false,
@@ -259,7 +362,7 @@ impl Policy {
     ) -> Result<PolicyReport> {
         match self {
             Policy::Learned(p) => Ok(PolicyReport {
-                ddpg: Some(p.learner.optimise(progress)?),
+                ddpg: Some(p.optimise(progress)?),
                 vae: None,
             }),
             Policy::Vae(p) => p.optimise(progress),
@@ -272,7 +375,7 @@ impl Policy {
         match self {
             Policy::Zero(_) => 0.0,
             Policy::Random(_) => 1.0,
-            Policy::Learned(p) => p.learner.noise_scale(),
+            Policy::Learned(p) => p.learner().noise_scale(),
             Policy::Vae(p) => p.learner().noise_scale(),
         }
     }
@@ -280,7 +383,7 @@ impl Policy {
     /// Whether the next training episode is pure exploration.
     pub fn exploring(&self) -> bool {
         match self {
-            Policy::Learned(p) => p.learner.exploring(),
+            Policy::Learned(p) => p.learner().exploring(),
             Policy::Vae(p) => p.learner().exploring(),
             _ => true,
         }
@@ -289,9 +392,19 @@ impl Policy {
     /// The DDPG learner, for the learning policies.
     pub fn learner(&self) -> Option<&Learner> {
         match self {
-            Policy::Learned(p) => Some(&p.learner),
+            Policy::Learned(p) => Some(p.learner()),
             Policy::Vae(p) => Some(p.learner()),
             _ => None,
+        }
+    }
+
+    /// Write the learned networks to `path` as safetensors (every member of an ensemble; the
+    /// VAE state's latent learner); nothing for the zero and random policies.
+    pub fn save_weights(&self, path: &Path) -> Result<()> {
+        match self {
+            Policy::Learned(p) => p.save_weights(path),
+            Policy::Vae(p) => p.learner().save_weights(path),
+            Policy::Zero(_) | Policy::Random(_) => Ok(()),
         }
     }
 
@@ -308,7 +421,15 @@ impl Policy {
         Ok(match self {
             Policy::Zero(_) => PolicySnapshot::Zero,
             Policy::Random(p) => PolicySnapshot::Random(p.clone()),
-            Policy::Learned(p) => PolicySnapshot::Learned(Box::new(p.learner.snapshot()?)),
+            Policy::Learned(p) if p.members.len() == 1 => {
+                PolicySnapshot::Learned(Box::new(p.members[0].snapshot()?))
+            }
+            Policy::Learned(p) => PolicySnapshot::Ensemble(
+                p.members
+                    .iter()
+                    .map(Learner::snapshot)
+                    .collect::<Result<_>>()?,
+            ),
             Policy::Vae(p) => PolicySnapshot::Vae(Box::new(p.snapshot()?)),
         })
     }
@@ -318,7 +439,14 @@ impl Policy {
         match (self, s) {
             (Policy::Zero(_), PolicySnapshot::Zero) => {}
             (Policy::Random(p), PolicySnapshot::Random(r)) => *p = r.clone(),
-            (Policy::Learned(p), PolicySnapshot::Learned(l)) => p.learner.restore(l)?,
+            (Policy::Learned(p), PolicySnapshot::Learned(l)) if p.members.len() == 1 => {
+                p.members[0].restore(l)?
+            }
+            (Policy::Learned(p), PolicySnapshot::Ensemble(e)) if p.members.len() == e.len() => {
+                for (m, l) in p.members.iter_mut().zip(e) {
+                    m.restore(l)?;
+                }
+            }
             (Policy::Vae(p), PolicySnapshot::Vae(v)) => p.restore(v)?,
             _ => anyhow::bail!("a snapshot of another policy kind cannot be restored"),
         }

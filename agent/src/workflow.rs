@@ -504,16 +504,18 @@ impl Agent {
         Ok((serde_json::to_string_pretty(&self.summary())? + "\n").into_bytes())
     }
 
-    /// `model.safetensors`'s bytes (the learned policy only).
+    /// `model.safetensors`'s bytes (the learned policy only: every member of an ensemble;
+    /// the VAE state's latent learner).
     fn model_bytes(&self) -> Result<Option<Vec<u8>>> {
-        let Some(learner) = self.policy.learner() else {
+        if self.policy.learner().is_none() {
             return Ok(None);
-        };
+        }
         let dir = self.run.checkpoint_dir();
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create {}", dir.display()))?;
         let tmp = dir.join(".model.safetensors.tmp");
-        let bytes = learner
+        let bytes = self
+            .policy
             .save_weights(&tmp)
             .and_then(|()| std::fs::read(&tmp).with_context(|| format!("{}", tmp.display())));
         std::fs::remove_file(&tmp).ok();
