@@ -36,14 +36,16 @@ fn run(dir: &std::path::Path, extra: &[&str]) -> f64 {
 #[test]
 #[cfg_attr(feature = "camera", ignore = "run by the default-features invocation")]
 fn twenty_episodes_from_pixels_beat_the_zero_policy() {
-    let zero = run(
-        &scratch("pixels-zero"),
-        &["--policy", "zero", "--tasks", "test"],
-    );
-    let learned = run(&scratch("pixels-learned"), &["--tasks", "train*20,test"]);
+    let (zero_dir, learned_dir) = (scratch("pixels-zero"), scratch("pixels-learned"));
+    let zero = run(&zero_dir, &["--policy", "zero", "--tasks", "test"]);
+    let learned = run(&learned_dir, &["--tasks", "train*20,test"]);
     assert!(
         learned > 2.0 * zero,
         "after 20 training episodes from pixels: {learned:.1} m per disengagement; the zero \
-         policy: {zero:.1} m"
+         policy: {zero:.1} m (run folders {} and {})",
+        zero_dir.display(),
+        learned_dir.display()
     );
+    std::fs::remove_dir_all(&zero_dir).ok();
+    std::fs::remove_dir_all(&learned_dir).ok();
 }

@@ -6,15 +6,19 @@ use std::path::PathBuf;
 mod common;
 use common::l2d;
 
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("l2d-sim-cli-{}", std::process::id()));
+/// A fresh folder `<temp>/l2d-sim-cli-<pid>-<test>` for one test's files (each test removes
+/// its own at the end, so a failing test leaves them to look at).
+fn scratch(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("l2d-sim-cli-{}-{test}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
     std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+    dir
 }
 
 #[test]
 fn render_writes_a_png_of_the_asked_size() {
-    let out = scratch("frame.png");
+    let dir = scratch("render");
+    let out = dir.join("frame.png");
     let (code, _, err) = l2d(&[
         "sim",
         "render",
@@ -34,7 +38,7 @@ fn render_writes_a_png_of_the_asked_size() {
     assert_eq!(u32::from_be_bytes(bytes[16..20].try_into().unwrap()), 96);
     assert_eq!(u32::from_be_bytes(bytes[20..24].try_into().unwrap()), 48);
     // Same arguments, same bytes.
-    let again = scratch("frame2.png");
+    let again = dir.join("frame2.png");
     let (code, _, _) = l2d(&[
         "sim",
         "render",
@@ -49,11 +53,13 @@ fn render_writes_a_png_of_the_asked_size() {
     ]);
     assert_eq!(code, 0);
     assert_eq!(bytes, std::fs::read(&again).unwrap());
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
 fn bad_render_arguments_give_one_line_and_exit_code_2() {
-    let out = scratch("bad.png");
+    let dir = scratch("bad-render");
+    let out = dir.join("bad.png");
     let out = out.to_str().unwrap();
     let cases: [(&[&str], &str); 4] = [
         (
@@ -73,6 +79,11 @@ fn bad_render_arguments_give_one_line_and_exit_code_2() {
         assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
         assert!(err.contains(needle), "{args:?}: {err}");
     }
+    assert!(
+        !dir.join("bad.png").exists(),
+        "a refused render wrote its file"
+    );
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
