@@ -148,11 +148,6 @@ impl LearnedPolicy {
         &self.members[0]
     }
 
-    /// Every member of the ensemble (one without).
-    pub fn members(&self) -> &[Learner] {
-        &self.members
-    }
-
     /// Write every member's networks to `path` (safetensors): member 0's under the names
     /// of [`Learner::save_weights`], member `i`'s prefixed `member{i}.`.
     pub fn save_weights(&self, path: &Path) -> Result<()> {
