@@ -8,7 +8,7 @@
 //!
 //! `cargo run --release -p l2d-agent --example vision_probe -- [--frames 750]
 //!  [--shifts both|vertical|none] [--weather clear] [--pitch DEG] [--hfov DEG] [--jitter J]
-//!  [--layers 4] [--channels 16] [--features flat|keypoints|both] [--standardize]
+//!  [--size 64] [--layers 4] [--channels 16] [--features flat|keypoints|both] [--standardize]
 //!  [--grey-world] [--gray] [--mask-top ROWS] [--hold-out WEATHER] [--pretrain FRAMES
 //!  [--pretrain-steps 4000] [--freeze]]` (the camera's downward
 //!  pitch and horizontal field of view, default 18° and 80°; brightness and contrast
@@ -39,7 +39,6 @@ use rand::{RngExt, SeedableRng};
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-const CHW: (usize, usize, usize) = (3, 64, 64);
 const STEPS: u32 = 4000;
 
 /// Frames and their labels (lateral offset / 1.5 m, heading error / 0.6 rad).
@@ -90,6 +89,7 @@ fn std_view(frame: &[u8], view: View) -> View {
 fn main() -> Result<()> {
     let (mut n, mut shifts, mut sim) = (750usize, "vertical".to_string(), SimConfig::default());
     let mut cam = CameraConfig::default();
+    let mut px = 64usize;
     let mut jitter = 0.0f32;
     let mut standardize = false;
     let mut mask_top = 0usize;
@@ -108,6 +108,7 @@ fn main() -> Result<()> {
             "--weather" => sim.weather = Some(val()?.parse()?),
             "--pitch" => cam.pitch_deg = val()?.parse()?,
             "--hfov" => cam.hfov_deg = val()?.parse()?,
+            "--size" => px = val()?.parse()?,
             "--jitter" => jitter = val()?.parse()?,
             "--standardize" => standardize = true,
             "--mask-top" => mask_top = val()?.parse()?,
@@ -132,6 +133,8 @@ fn main() -> Result<()> {
         "none" => (0, false),
         s => bail!("--shifts is both, vertical or none, not {s}"),
     };
+    (cam.width, cam.height) = (px, px);
+    let chw = (3, px, px);
     let ctl = ControlConfig::default();
     let mut pol = Policy::Random(RandomPolicy::new(&LearnerConfig::default(), 3));
     let (mut tf, ty, mut ef, ey) = match hold_out {
@@ -166,7 +169,7 @@ fn main() -> Result<()> {
         }
     };
     for f in tf.iter_mut().chain(ef.iter_mut()) {
-        f[..mask_top * CHW.2 * CHW.0].fill(128);
+        f[..mask_top * chw.2 * chw.0].fill(128);
         if gray {
             for px in f.chunks_mut(3) {
                 let m = ((u16::from(px[0]) + u16::from(px[1]) + u16::from(px[2])) / 3) as u8;
@@ -176,14 +179,14 @@ fn main() -> Result<()> {
     }
     let enc = EncoderDef {
         kind: EncoderKind::Conv {
-            chw: CHW,
+            chw,
             channels,
             layers,
         },
         layer_norm: features == "flat",
     };
     let size = |n: usize| (0..layers).fold(n, |n, _| l2d_agent::conv::out_dim(n));
-    let (fh, fw) = (size(CHW.1), size(CHW.2));
+    let (fh, fw) = (size(chw.1), size(chw.2));
     // keypoints: a spatial softmax per channel, then the expected (x, y) in [-1, 1]
     let grid = {
         let mut g = vec![];
@@ -230,7 +233,7 @@ fn main() -> Result<()> {
         // an autoencoder on unlabelled frames of other roads (10000, 10001, ...)
         let mut veh = SimVehicle::new(&sim, &cam, &ctl, 1);
         let (pf, _) = collect(&mut veh, &mut pol, 10_000, pretrain)?;
-        let dec = l2d_agent::decoder::DecoderDef::new(CHW, channels, layers, enc.out_dim())?;
+        let dec = l2d_agent::decoder::DecoderDef::new(chw, channels, layers, enc.out_dim())?;
         let gd = VarGroup::init("decoder", dec.specs(), &mut rng)?;
         let vars = ge.vars.iter().chain(&gd.vars).cloned().collect();
         let mut opt = Adam::new(vars, params);
@@ -239,7 +242,7 @@ fn main() -> Result<()> {
             let refs: Vec<&[u8]> = idx.iter().map(|&i| &pf[i][..]).collect();
             let sh = random_shifts(64, pad, horizontal, &mut rng);
             let views = View::zip(64, pad, &sh, &[]);
-            let x = images(&refs, CHW, pad, &views)?;
+            let x = images(&refs, chw, pad, &views)?;
             let h = enc.forward(&ge.tracked(), &x)?;
             let l = l2d_agent::vae::sigmoid_sq_error(&dec.logits(&gd.tracked(), &h)?, &x)?
                 .mean_all()?;
@@ -267,7 +270,7 @@ fn main() -> Result<()> {
     let r2 = |frames: &[Vec<u8>], y: &[[f32; 2]]| -> Result<[f32; 2]> {
         let refs: Vec<&[u8]> = frames.iter().map(|f| &f[..]).collect();
         let views: Vec<View> = refs.iter().map(|f| tone(f, View::plain(0))).collect();
-        let x = images(&refs, CHW, 0, &views)?;
+        let x = images(&refs, chw, 0, &views)?;
         let p = head
             .forward(&gh.detached(), &feats(enc.forward(&ge.detached(), &x)?)?)?
             .to_vec2::<f32>()?;
@@ -306,7 +309,7 @@ fn main() -> Result<()> {
         for (v, f) in views.iter_mut().zip(&refs) {
             *v = tone(f, *v);
         }
-        let x = images(&refs, CHW, pad, &views)?;
+        let x = images(&refs, chw, pad, &views)?;
         let y: Vec<f32> = idx.iter().flat_map(|&i| ty[i]).collect();
         let y = Tensor::from_vec(y, (64, 2), &Device::Cpu)?;
         let p = head.forward(&gh.tracked(), &feats(enc.forward(&ge.tracked(), &x)?)?)?;

@@ -208,6 +208,35 @@ fn leaving_the_lane_is_a_disengagement() {
 }
 
 #[test]
+fn a_training_margin_ends_training_episodes_only() {
+    // Conservative termination: with a training margin of -0.3 m the safety driver takes
+    // over in training where a test drive keeps going.
+    let sim = SimConfig {
+        train_lane_exit_margin_m: Some(-0.3),
+        ..Default::default()
+    };
+    let mut v = SimVehicle::new(&sim, &CameraConfig::default(), &ControlConfig::default(), 4);
+    let mut check = |kind: EpisodeKind, start: f32| {
+        v.wait_for_reset(kind).unwrap();
+        let w = v.world_mut().unwrap();
+        let lane = w.road().lane_width_m();
+        let (test_limit, train_limit) = (0.5 * lane - 0.62 + 0.25, 0.5 * lane - 0.62 - 0.3);
+        w.place(start, train_limit - 0.05, 0.0);
+        assert_eq!(w.safety_driver(), None, "{kind:?}");
+        w.place(start, train_limit + 0.05, 0.0);
+        let between = w.safety_driver();
+        w.place(start, test_limit + 0.05, 0.0);
+        assert_eq!(w.safety_driver(), Some(DisengageReason::LeftLane));
+        between
+    };
+    assert_eq!(
+        check(EpisodeKind::Train { episode: 0 }, 10.0),
+        Some(DisengageReason::LeftLane)
+    );
+    assert_eq!(check(EpisodeKind::Test { start_m: 10.0 }, 10.0), None);
+}
+
+#[test]
 fn pointing_off_the_road_is_a_disengagement() {
     let mut v = car(4);
     v.wait_for_reset(EpisodeKind::Test { start_m: 10.0 })

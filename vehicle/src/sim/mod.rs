@@ -54,6 +54,11 @@ pub struct SimConfig {
     /// The safety driver takes over when a corner of the car's body is more than this
     /// beyond the edge of its lane, metres.
     pub lane_exit_margin_m: f32,
+    /// The same margin in training episodes only, metres (the paper's "conservative
+    /// termination": a smaller or negative margin ends a training episode before the car
+    /// leaves its lane, and test drives keep `lane_exit_margin_m`); `None`: the same as the
+    /// test drives'.
+    pub train_lane_exit_margin_m: Option<f32>,
     /// The safety driver takes over when the car points more than this off the road's
     /// direction, degrees.
     pub max_heading_error_deg: f32,
@@ -84,6 +89,7 @@ impl Default for SimConfig {
             weather: None,
             traffic: Traffic::Left,
             lane_exit_margin_m: 0.25,
+            train_lane_exit_margin_m: None,
             max_heading_error_deg: 35.0,
             dynamics: DynamicsConfig::default(),
         }
@@ -167,11 +173,16 @@ impl Routes {
     /// A world for an episode: its road and weather, the car at its start.
     pub fn world(&mut self, kind: EpisodeKind, cam: &crate::camera::CameraConfig) -> World {
         let road = self.road(kind);
-        let start = match kind {
-            EpisodeKind::Test { start_m } => start_m,
-            EpisodeKind::Train { .. } => 0.0,
+        let (start, margin) = match kind {
+            EpisodeKind::Test { start_m } => (start_m, self.sim.lane_exit_margin_m),
+            EpisodeKind::Train { .. } => (
+                0.0,
+                self.sim
+                    .train_lane_exit_margin_m
+                    .unwrap_or(self.sim.lane_exit_margin_m),
+            ),
         };
         let weather = self.weather(&road);
-        World::new(road, weather, start, &self.sim, cam)
+        World::new(road, weather, start, margin, &self.sim, cam)
     }
 }

@@ -27,11 +27,13 @@ pub struct World {
 }
 
 impl World {
-    /// The car at rest at the lane centre `start_m` along `road`, aligned with it.
+    /// The car at rest at the lane centre `start_m` along `road`, aligned with it; the
+    /// safety driver takes over `lane_exit_margin_m` beyond the lane edge.
     pub fn new(
         road: Arc<Road>,
         weather: Weather,
         start_m: f32,
+        lane_exit_margin_m: f32,
         sim: &SimConfig,
         cam: &CameraConfig,
     ) -> World {
@@ -50,7 +52,7 @@ impl World {
             weather,
             proj,
             time_s: 0.0,
-            lane_exit_margin_m: sim.lane_exit_margin_m,
+            lane_exit_margin_m,
             max_heading_error_rad: sim.max_heading_error_deg.to_radians(),
         }
     }
