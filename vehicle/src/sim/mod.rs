@@ -57,7 +57,8 @@ pub struct SimConfig {
     /// The same margin in training episodes only, metres (the paper's "conservative
     /// termination": a smaller or negative margin ends a training episode before the car
     /// leaves its lane, and test drives keep `lane_exit_margin_m`); `None`: the same as the
-    /// test drives'.
+    /// test drives'. Measured after 10 episodes (README): 0 and −0.3 drove fewer unseen
+    /// roads clean than `None`, 0.6 as many.
     pub train_lane_exit_margin_m: Option<f32>,
     /// The safety driver takes over when the car points more than this off the road's
     /// direction, degrees.
