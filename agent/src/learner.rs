@@ -199,11 +199,12 @@ pub struct LearnerConfig {
     /// transitions and optimised in turn after each training episode; the policy drives
     /// with the mean of their actions ([`crate::policy::LearnedPolicy`]). K multiplies the
     /// optimisation time, the replay memory and an undo snapshot's cost. 1: one learner.
-    /// With 3 (seeds 1–30, 10 training episodes, measured 2026-12-18): 24 of the 30 test
-    /// routes clean against 22 with 1, and 389 of 600 drives clean over routes
-    /// 500000–500019 (`l2d sim roads`; 64.8% against 60.2%, the standard error of that
-    /// difference about 6 points), at three times the optimisation time (median 20.7 s per
-    /// episode against 6.4 s, the machine shared): not enough for the default.
+    /// With 3 (seeds 1–60, 10 training episodes, measured 2026-12-18 and 19): 47 of the 60
+    /// test routes clean against 43 with 1, and 765 of 1,200 drives clean over routes
+    /// 500000–500019 (`l2d sim roads`; 63.8% against 60.0%, the standard error of that
+    /// difference about 4 points), at three times the optimisation time (median 9.5 s per
+    /// episode against 3.1 s on one thread): not enough for the default
+    /// (`benches/README.md`).
     pub ensemble: usize,
     /// Bound of the uniform initialisation of the heads' output layers (Lillicrap et al.:
     /// 3e-3).
