@@ -195,10 +195,13 @@ pub struct LearnerConfig {
     /// units 12 of 20. The figures quoted at the other fields were measured with 8.
     pub hidden: usize,
     /// Members of the learned policy from pixels (`agent.state = "pixels"`): K learners,
-    /// each with its own networks, Adam, replay buffer and generators, all storing the same
-    /// transitions and optimised in turn after each training episode; the policy drives
-    /// with the mean of their actions ([`crate::policy::LearnedPolicy`]). K multiplies the
-    /// optimisation time, the replay memory and an undo snapshot's cost. 1: one learner.
+    /// each with its own networks, Adam, replay priorities and generators, all storing the
+    /// same transitions (their frames held once for all: [`Learner::remember_group`]) and
+    /// optimised in turn after each training episode; the policy drives with the mean of
+    /// their actions ([`crate::policy::LearnedPolicy`]). K multiplies the optimisation time
+    /// and the networks' part of memory and of an undo snapshot (0.58 MB each by default);
+    /// each member past the first adds about 24 bytes per replay slot (its priorities and
+    /// sum tree), not another copy of the frames. 1: one learner.
     /// With 3 (seeds 1–60, 10 training episodes, measured 2026-12-18 and 19): 47 of the 60
     /// test routes clean against 43 with 1, and 765 of 1,200 drives clean over routes
     /// 500000–500019 (`l2d sim roads`; 63.8% against 60.0%, the standard error of that
@@ -944,6 +947,40 @@ impl Learner {
             (next.image.unwrap_or(&[]), next.scalars),
             done,
         )
+    }
+
+    /// [`Learner::remember`] for every member of an ensemble (learners of one spec that
+    /// have stored the same transitions): the replay's slot data (frames, scalars, actions,
+    /// rewards) is kept once for all of them ([`Replay::push_group`]); each keeps its own
+    /// priorities and never-sampled queue. Each member ends as `remember` on its own would
+    /// leave it.
+    pub fn remember_group(
+        members: &mut [Learner],
+        obs: &Obs,
+        action: &[f32],
+        reward: f32,
+        next: &Obs,
+        done: bool,
+    ) -> Result<()> {
+        for m in members.iter() {
+            m.check_obs(obs)?;
+            m.check_obs(next)?;
+        }
+        let mut group: Vec<&mut Replay> = members.iter_mut().map(|m| &mut m.replay).collect();
+        Replay::push_group(
+            &mut group,
+            (obs.image.unwrap_or(&[]), obs.scalars),
+            action,
+            reward,
+            (next.image.unwrap_or(&[]), next.scalars),
+            done,
+        )
+    }
+
+    /// Whether this learner's replay holds its slot data in the same memory as `other`'s
+    /// (members of an ensemble, after [`Learner::remember_group`]).
+    pub fn shares_replay_data_with(&self, other: &Learner) -> bool {
+        self.replay.shares_data_with(&other.replay)
     }
 
     /// Run `optimise_steps` optimisation steps (fewer if `progress` returns false after a

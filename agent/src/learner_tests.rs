@@ -711,3 +711,93 @@ fn grey_world_needs_rgb_images() {
     };
     assert!(Learner::new(&cfg, vec_spec, 0).is_ok());
 }
+
+#[test]
+fn an_ensemble_keeps_one_copy_of_the_frames_and_ends_as_separate_learners_would() {
+    let cfg = small_cfg();
+    let make = || -> Vec<Learner> {
+        [7, 8, 9]
+            .map(|s| Learner::new(&cfg, image_spec(), s).unwrap())
+            .into()
+    };
+    let (mut alone, mut group) = (make(), make());
+    // Scripted episodes (the same transitions for both sets), long enough that the ring of
+    // 70 slots wraps; optimisation after every episode but the first (exploration).
+    let episode = |alone: &mut [Learner], group: &mut [Learner], ep: u32| {
+        alone
+            .iter_mut()
+            .chain(group.iter_mut())
+            .for_each(Learner::begin_episode);
+        let mut env = ToyRoad {
+            pos: 0.1 * ep as f32 - 0.2,
+            steps: 0,
+        };
+        loop {
+            let (f0, s0) = (env.frame(), [env.pos, env.steps as f32 / 30.0]);
+            let a = [((env.steps + ep) as f32 * 0.7).sin() * 0.5, 0.1];
+            env.pos += 0.1 * a[0] + 0.03;
+            env.steps += 1;
+            let done = env.pos.abs() > 1.0;
+            let (f1, s1) = (
+                env.frame(),
+                [env.pos.clamp(-1.0, 1.0), env.steps as f32 / 30.0],
+            );
+            let o = Obs {
+                image: Some(&f0),
+                scalars: &s0,
+            };
+            let n = Obs {
+                image: Some(&f1),
+                scalars: &s1,
+            };
+            let r = 1.0 - env.pos.abs();
+            for m in alone.iter_mut() {
+                m.remember(&o, &a, r, &n, done).unwrap();
+            }
+            Learner::remember_group(group, &o, &a, r, &n, done).unwrap();
+            if done || env.steps == 25 {
+                break;
+            }
+        }
+        for m in alone.iter_mut().chain(group.iter_mut()) {
+            m.end_training_episode();
+            if !m.exploring() {
+                m.optimise(&mut |_| true).unwrap();
+            }
+        }
+    };
+    for ep in 0..3 {
+        episode(&mut alone, &mut group, ep);
+    }
+    let before: Vec<_> = group.iter().map(|m| m.snapshot().unwrap()).collect();
+    for ep in 3..5 {
+        episode(&mut alone, &mut group, ep);
+    }
+    assert!(group[0].replay.is_full());
+    for (i, (a, g)) in alone.iter().zip(&group).enumerate() {
+        assert!(
+            snapshots_equal(&a.snapshot().unwrap(), &g.snapshot().unwrap()),
+            "member {i}"
+        );
+        assert!(g.shares_replay_data_with(&group[0]), "member {i}");
+    }
+    assert!(!alone[1].shares_replay_data_with(&alone[0]));
+    // Undo: the restored members share their data again and continue as before.
+    for (g, s) in group.iter_mut().zip(&before) {
+        g.restore(s).unwrap();
+    }
+    assert!(group[2].shares_replay_data_with(&group[0]));
+    let mut alone2 = make();
+    for (a, s) in alone2.iter_mut().zip(&before) {
+        a.restore(s).unwrap();
+    }
+    for ep in 3..5 {
+        episode(&mut alone2, &mut group, ep);
+    }
+    for (a, g) in alone.iter().zip(&group) {
+        assert!(snapshots_equal(
+            &a.snapshot().unwrap(),
+            &g.snapshot().unwrap()
+        ));
+    }
+}

@@ -120,10 +120,12 @@ impl RandomPolicy {
 
 /// The learned policy: DDPG's actor (plus exploration noise in training episodes), learning
 /// from every training episode. With `LearnerConfig::ensemble` K > 1 it is K learners, each
-/// with its own networks, optimiser, replay buffer and generators (member `i` seeded from
-/// the run's seed and `i`; member 0 is the single learner's), all storing the same
-/// transitions and optimised after each training episode; the action is the mean of their
-/// actors' actions, plus member 0's exploration noise in training episodes.
+/// with its own networks, optimiser, replay priorities and generators (member `i` seeded
+/// from the run's seed and `i`; member 0 is the single learner's), all storing the same
+/// transitions, whose frames and other slot data they hold once between them
+/// ([`Learner::remember_group`]), and optimised after each training episode; the action is
+/// the mean of their actors' actions, plus member 0's exploration noise in training
+/// episodes.
 pub struct LearnedPolicy {
     members: Vec<Learner>,
 }
@@ -318,15 +320,14 @@ impl Policy {
         match self {
             Policy::Learned(p) => {
                 let (s, s2) = (scale.scalars(obs), scale.scalars(next));
-                for m in &mut p.members {
-                    m.remember(
-                        &Obs::with_image(&obs.image, &s),
-                        &scale.normalise(applied),
-                        reward,
-                        &Obs::with_image(&next.image, &s2),
-                        done,
-                    )?;
-                }
+                Learner::remember_group(
+                    &mut p.members,
+                    &Obs::with_image(&obs.image, &s),
+                    &scale.normalise(applied),
+                    reward,
+                    &Obs::with_image(&next.image, &s2),
+                    done,
+                )?;
             }
             Policy::Vae(p) => {
                 p.remember(obs, scale.normalise(applied), reward, next, done, scale)?

@@ -27,6 +27,11 @@
 //! `P(i) = p_i / Σp`; a never-sampled transition gets `w = 1` (it is drawn once, for certain,
 //! as in uniform replay); the weights are then divided by the batch's largest weight.
 //!
+//! # Groups
+//! An ensemble's members store the same transitions; [`Replay::push_group`] keeps their slot
+//! data (frames, scalars, actions, rewards, flags) once, in shared chunks, while each member
+//! keeps its own priorities, sum tree and never-sampled queue (about 24 bytes per slot).
+//!
 //! # Snapshots
 //! [`Replay::snapshot`] clones the slot vectors, which are copy-on-write in chunks
 //! ([`SlotVec`]): a snapshot costs a pointer table plus the chunks written while it lives,
@@ -219,6 +224,125 @@ impl Replay {
         next: (&[u8], &[f32]),
         done: bool,
     ) -> Result<()> {
+        self.check_sizes(obs, action, next)?;
+        self.push_checked(obs, action, reward, next, done);
+        Ok(())
+    }
+
+    /// Store the transition `obs —action→ next` in every buffer of `group`, buffers that hold
+    /// the same transitions (an ensemble's members, [`crate::policy::LearnedPolicy`]),
+    /// keeping one copy of the slot data: the first buffer writes it and the others share
+    /// its chunks, while each keeps its own priorities, sum tree and never-sampled queue.
+    /// Every buffer ends exactly as [`Replay::push`] on its own would leave it; the slot
+    /// data (frames, scalars, actions, rewards, flags) is then held once for the group.
+    pub fn push_group(
+        group: &mut [&mut Replay],
+        obs: (&[u8], &[f32]),
+        action: &[f32],
+        reward: f32,
+        next: (&[u8], &[f32]),
+        done: bool,
+    ) -> Result<()> {
+        let Some((lead, rest)) = group.split_first_mut() else {
+            return Ok(());
+        };
+        lead.check_sizes(obs, action, next)?;
+        let (a, capacity) = (&lead.s, lead.s.capacity);
+        for r in rest.iter() {
+            let b = &r.s;
+            ensure!(
+                (
+                    b.spec,
+                    b.capacity,
+                    b.head,
+                    b.filled,
+                    b.newest,
+                    b.transitions
+                ) == (
+                    a.spec,
+                    a.capacity,
+                    a.head,
+                    a.filled,
+                    a.newest,
+                    a.transitions
+                ),
+                "replay: the buffers of a group must hold the same transitions"
+            );
+        }
+        // The slots this push writes: the followers drop the transitions those slots lose
+        // from their own priorities and queues now, while the slots still hold them.
+        let head = lead.s.head;
+        let continues = lead.continues(obs);
+        let writes = if continues {
+            vec![head]
+        } else {
+            vec![head, (head + 1) % capacity]
+        };
+        for r in rest.iter_mut() {
+            let mut filled = r.s.filled;
+            for &slot in &writes {
+                if filled == capacity {
+                    r.evict(slot);
+                } else {
+                    filled += 1;
+                }
+            }
+            // Let go of the data so that the lead writes its chunks in place.
+            r.release_data();
+        }
+        let s0 = lead.push_checked(obs, action, reward, next, done);
+        for r in rest.iter_mut() {
+            r.share_data(lead);
+            r.s.priorities.set(s0, &[0.0]);
+            r.s.fresh.push_back(s0 as u32);
+        }
+        Ok(())
+    }
+
+    /// Whether this buffer holds its slot data in the same chunks as `other` (as
+    /// [`Replay::push_group`] leaves a group): then the data's memory is paid once.
+    pub fn shares_data_with(&self, other: &Replay) -> bool {
+        let (a, b) = (&self.s, &other.s);
+        a.frames.shares_chunks_with(&b.frames)
+            && a.scalars.shares_chunks_with(&b.scalars)
+            && a.actions.shares_chunks_with(&b.actions)
+            && a.rewards.shares_chunks_with(&b.rewards)
+            && a.flags.shares_chunks_with(&b.flags)
+    }
+
+    /// Whether `obs` is the newest slot's observation (a push then continues its chain).
+    fn continues(&self, obs: (&[u8], &[f32])) -> bool {
+        matches!(self.s.newest,
+            Some(n) if self.s.frames.get(n) == obs.0 && self.s.scalars.get(n) == obs.1)
+    }
+
+    /// Replace the slot data by empty vectors (the group's lead is about to write it).
+    fn release_data(&mut self) {
+        let (cap, spec) = (self.s.capacity, self.s.spec);
+        self.s.frames = SlotVec::new(cap, spec.frame_len);
+        self.s.scalars = SlotVec::new(cap, spec.scalars);
+        self.s.actions = SlotVec::new(cap, spec.action_dim);
+        self.s.rewards = SlotVec::new(cap, 1);
+        self.s.flags = SlotVec::new(cap, 1);
+    }
+
+    /// Share `lead`'s slot data and the counters that describe it.
+    fn share_data(&mut self, lead: &Replay) {
+        let (d, l) = (&mut self.s, &lead.s);
+        d.frames = l.frames.clone();
+        d.scalars = l.scalars.clone();
+        d.actions = l.actions.clone();
+        d.rewards = l.rewards.clone();
+        d.flags = l.flags.clone();
+        (d.head, d.filled, d.newest, d.transitions) = (l.head, l.filled, l.newest, l.transitions);
+    }
+
+    fn check_sizes(
+        &self,
+        obs: (&[u8], &[f32]),
+        action: &[f32],
+        next: (&[u8], &[f32]),
+    ) -> Result<()> {
         let spec = self.s.spec;
         for (what, got, want) in [
             ("image bytes", obs.0.len(), spec.frame_len),
@@ -229,8 +353,20 @@ impl Replay {
         ] {
             ensure!(got == want, "replay: {got} {what}, expected {want}");
         }
+        Ok(())
+    }
+
+    /// [`Replay::push`] after its size checks; returns the transition's slot.
+    fn push_checked(
+        &mut self,
+        obs: (&[u8], &[f32]),
+        action: &[f32],
+        reward: f32,
+        next: (&[u8], &[f32]),
+        done: bool,
+    ) -> usize {
         let s0 = match self.s.newest {
-            Some(n) if self.s.frames.get(n) == obs.0 && self.s.scalars.get(n) == obs.1 => n,
+            Some(n) if self.continues(obs) => n,
             _ => self.write_obs(obs),
         };
         let s1 = self.write_obs(next);
@@ -242,7 +378,7 @@ impl Replay {
         self.s.priorities.set(s0, &[0.0]);
         self.s.fresh.push_back(s0 as u32);
         self.s.transitions += 1;
-        Ok(())
+        s0
     }
 
     fn write_obs(&mut self, (frame, scalars): (&[u8], &[f32])) -> usize {
@@ -552,6 +688,70 @@ mod tests {
         for (&s, &w) in b.slots.iter().zip(&b.weights) {
             assert!((f64::from(w) - raw(s) / max).abs() < 1e-6, "{b:?}");
         }
+    }
+
+    #[test]
+    fn a_group_shares_one_copy_of_the_data_and_ends_as_separate_buffers_would() {
+        let cap = 9;
+        let mut alone: Vec<Replay> = (0..3)
+            .map(|_| Replay::new(SPEC, cap, 0.6, 1e-6).unwrap())
+            .collect();
+        let mut shared: Vec<Replay> = (0..3)
+            .map(|_| Replay::new(SPEC, cap, 0.6, 1e-6).unwrap())
+            .collect();
+        let mut rngs: Vec<Pcg64Mcg> = (0..6).map(|i| Pcg64Mcg::seed_from_u64(i % 3)).collect();
+        // Episodes of 4, 1 and 6 steps, three times over: the ring of 9 wraps, within
+        // episodes and between them, and each member samples and re-prioritises on its own.
+        let mut k = 0u32;
+        for round in 0..3u32 {
+            for len in [4u32, 1, 6] {
+                let start = 1000 * (round * 10 + len);
+                for j in start..start + len {
+                    let (a, b) = (frame(j), frame(j + 1));
+                    let step = (
+                        (&a[..], &[j as f32][..]),
+                        [0.25],
+                        j as f32,
+                        (&b[..], &[j as f32 + 1.0][..]),
+                        j + 1 == start + len,
+                    );
+                    for r in &mut alone {
+                        r.push(step.0, &step.1, step.2, step.3, step.4).unwrap();
+                    }
+                    let mut group: Vec<&mut Replay> = shared.iter_mut().collect();
+                    Replay::push_group(&mut group, step.0, &step.1, step.2, step.3, step.4)
+                        .unwrap();
+                }
+                for (m, (a, s)) in alone.iter_mut().zip(&mut shared).enumerate() {
+                    let n = 2 + m + k as usize % 3;
+                    let ba = a.sample(n, 0.4, &mut rngs[m]).unwrap();
+                    let bs = s.sample(n, 0.4, &mut rngs[m + 3]).unwrap();
+                    assert_eq!(ba, bs, "member {m}, round {round}, episode of {len}");
+                    let td: Vec<f32> = (0..ba.slots.len()).map(|i| (i + m) as f32 * 0.1).collect();
+                    a.update_priorities(&ba.slots, &td);
+                    s.update_priorities(&bs.slots, &td);
+                }
+                k += 1;
+            }
+        }
+        for (m, (a, s)) in alone.iter().zip(&shared).enumerate() {
+            assert_eq!(a.snapshot(), s.snapshot(), "member {m}");
+            assert_eq!(a.tree, s.tree, "member {m}");
+            assert!(!a.shares_data_with(&alone[0]) || m == 0);
+            assert!(s.shares_data_with(&shared[0]), "member {m}");
+        }
+        // The members' priorities differ (their own draws and TD errors).
+        assert_ne!(shared[1].snapshot(), shared[2].snapshot());
+        // Each chunk of data is held by the three buffers, not copied.
+        let (all, own) = shared[0].s.frames.bytes();
+        assert!(all > 0 && own == 0, "{all} {own}");
+        // A group whose buffers hold different transitions is refused.
+        let mut other = Replay::new(SPEC, cap, 0.6, 1e-6).unwrap();
+        let mut group: Vec<&mut Replay> = vec![&mut shared[0], &mut other];
+        let (a, b) = (frame(1), frame(2));
+        assert!(
+            Replay::push_group(&mut group, (&a, &[0.0]), &[0.0], 0.0, (&b, &[0.0]), false).is_err()
+        );
     }
 
     #[test]

@@ -94,6 +94,21 @@ impl<T: Clone + Default> SlotVec<T> {
         (all, own)
     }
 
+    /// Whether the two hold the same chunks, allocation for allocation (clones that
+    /// neither has written to since, or vectors never written).
+    pub fn shares_chunks_with(&self, other: &Self) -> bool {
+        self.chunks.len() == other.chunks.len()
+            && self
+                .chunks
+                .iter()
+                .zip(&other.chunks)
+                .all(|(a, b)| match (a, b) {
+                    (Some(a), Some(b)) => Arc::ptr_eq(a, b),
+                    (None, None) => true,
+                    _ => false,
+                })
+    }
+
     /// Bytes of the chunk pointer table.
     pub fn table_bytes(&self) -> usize {
         self.chunks.len() * size_of::<Option<Arc<Vec<T>>>>()
