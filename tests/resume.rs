@@ -248,7 +248,7 @@ fn a_run_killed_at_any_moment_resumes_bit_identical() {
 }
 
 /// `learner.ensemble = 2`: undo is exact (the policy after `train*2,undo,train` is the one
-/// after `train*2`), a run killed while the second member optimises resumes bit-identical,
+/// after `train*2`), a run killed while the members optimise (in parallel) resumes bit-identical,
 /// and `l2d sim roads` loads both members and drives the test route as the test task did.
 #[test]
 fn an_ensemble_undoes_resumes_and_reloads_exactly() {
@@ -288,12 +288,12 @@ fn an_ensemble_undoes_resumes_and_reloads_exactly() {
         "the ensemble is not the single learner"
     );
 
-    // Optimisation of 20 steps per member: pass 30 is inside the second member's.
+    // Optimisation of 20 steps per member, 40 in all: pass 30 is before both have finished.
     let dir = scratch("ens-kill");
     run_until(&ensemble(&dir, TASKS), "optimise:30", None).kill();
     let (code, err) = resume(&dir);
     assert_eq!(code, 0, "resume failed:\n{err}");
-    assert_same(&reference, &dir, "killed while the second member optimised");
+    assert_same(&reference, &dir, "killed while the members optimised");
 
     // sim roads: the run's own route (seed 3) drives as its test task did.
     let (code, err) = l2d(&[

@@ -6,11 +6,14 @@
 
 use std::collections::HashMap;
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
 
 use anyhow::{Context, Result};
 use l2d_vehicle::{Action, Observation};
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::noise::OuNoise;
@@ -201,26 +204,55 @@ impl LearnedPolicy {
         Ok(a)
     }
 
-    /// Optimise every member in turn; `progress` sees the steps counted over all of them.
-    /// The report is member 0's.
+    /// Optimise every member, in parallel on rayon's pool (each member's result is the same
+    /// bits as optimising it alone: the members share nothing but the replay's read-only
+    /// frames); `progress` runs on the calling thread and sees the steps counted over all
+    /// of them. When it returns false every member stops after its current step. The
+    /// report is member 0's.
     fn optimise(
         &mut self,
         progress: &mut dyn FnMut(&OptimiseStep) -> bool,
     ) -> Result<OptimiseReport> {
+        if self.members.len() == 1 {
+            return self.members[0].optimise(progress);
+        }
         let k = self.members.len() as u32;
-        let mut first = None;
-        for (i, m) in self.members.iter_mut().enumerate() {
-            let r = m.optimise(&mut |s: &OptimiseStep| {
-                let mut s = *s;
-                s.step += i as u32 * s.total;
-                s.total *= k;
-                progress(&s)
-            })?;
-            let stopped = r.stopped_early;
-            first.get_or_insert(r);
-            if stopped {
-                break;
+        let stop = AtomicBool::new(false);
+        let (tx, rx) = mpsc::channel::<OptimiseStep>();
+        let members = &mut self.members;
+        let reports = std::thread::scope(|scope| {
+            let stop = &stop;
+            let worker = scope.spawn(move || {
+                members
+                    .par_iter_mut()
+                    .map_with(tx, |tx, m| {
+                        m.optimise(&mut |s: &OptimiseStep| {
+                            tx.send(*s).ok();
+                            !stop.load(Ordering::Relaxed)
+                        })
+                    })
+                    .collect::<Vec<_>>()
+            });
+            // Ends when every member has finished (the last sender is dropped).
+            for (done, s) in (1u32..).zip(rx.iter()) {
+                let all = OptimiseStep {
+                    step: done,
+                    total: s.total * k,
+                    ..s
+                };
+                if !progress(&all) {
+                    stop.store(true, Ordering::Relaxed);
+                }
             }
+            worker.join()
+        });
+        let reports = match reports {
+            Ok(r) => r,
+            Err(panic) => std::panic::resume_unwind(panic),
+        };
+        let mut first = None;
+        for r in reports {
+            first.get_or_insert(r?);
         }
         Ok(first.expect("one member"))
     }
@@ -447,5 +479,92 @@ impl Policy {
             _ => anyhow::bail!("a snapshot of another policy kind cannot be restored"),
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Three members optimised together (in parallel) end with the same bits as each
+    /// optimised alone; progress counts the steps of all of them; a stop stops all.
+    #[test]
+    fn an_ensemble_optimises_its_members_as_each_would_alone() {
+        let cfg = LearnerConfig {
+            optimise_steps: 6,
+            batch_size: 8,
+            replay_capacity: 200,
+            exploration_episodes: 0,
+            ..LearnerConfig::default()
+        };
+        let (w, h) = (32, 32);
+        let mut p = LearnedPolicy::new(
+            &LearnerConfig {
+                ensemble: 3,
+                ..cfg.clone()
+            },
+            w,
+            h,
+            4,
+        )
+        .unwrap();
+        let mut alone: Vec<Learner> = (0..3)
+            .map(|i| Learner::new(&cfg, p.members[0].spec(), member_seed(4, i)).unwrap())
+            .collect();
+        let frame = |k: usize| -> Vec<u8> {
+            (0..w * h * 3)
+                .map(|j| ((j * 7 + k * 13) % 251) as u8)
+                .collect()
+        };
+        for k in 0..40 {
+            let (f0, f1) = (frame(k), frame(k + 1));
+            let (s0, s1) = ([k as f32 * 0.01, 0.0], [(k + 1) as f32 * 0.01, 0.0]);
+            let o = Obs {
+                image: Some(&f0),
+                scalars: &s0,
+            };
+            let n = Obs {
+                image: Some(&f1),
+                scalars: &s1,
+            };
+            let a = [(k as f32).sin() * 0.5, 0.2];
+            Learner::remember_group(&mut p.members, &o, &a, 0.1, &n, k == 39).unwrap();
+            for m in &mut alone {
+                m.remember(&o, &a, 0.1, &n, k == 39).unwrap();
+            }
+        }
+        let mut seen = vec![];
+        let rep = p
+            .optimise(&mut |s| {
+                seen.push((s.step, s.total));
+                true
+            })
+            .unwrap();
+        assert_eq!(seen.len(), 18);
+        assert!(
+            seen.iter()
+                .enumerate()
+                .all(|(i, &s)| s == (i as u32 + 1, 18)),
+            "{seen:?}"
+        );
+        let alone_reps: Vec<_> = alone
+            .iter_mut()
+            .map(|m| m.optimise(&mut |_| true).unwrap())
+            .collect();
+        assert_eq!(rep, alone_reps[0]);
+        for (i, (m, a)) in p.members.iter().zip(&alone).enumerate() {
+            assert!(m.snapshot().unwrap() == a.snapshot().unwrap(), "member {i}");
+        }
+        assert!(p.members[1].snapshot().unwrap() != p.members[2].snapshot().unwrap());
+        // Stopped at the 4th step overall: every member stops after its current step.
+        let mut calls = 0;
+        let rep = p
+            .optimise(&mut |_| {
+                calls += 1;
+                calls < 4
+            })
+            .unwrap();
+        assert!(rep.stopped_early && rep.steps < 6, "{rep:?}");
+        assert!(calls < 18, "{calls}");
     }
 }
