@@ -1,13 +1,14 @@
 //! Learning from pixels through the product's own path: `l2d run` with the default config
-//! (DDPG with TD3's critics on the camera frames through the paper's conv encoder) trains for
-//! 20 episodes on seed 1, then drives the 250 m test route; it must average more than twice
-//! the zero policy's metres per disengagement on the same route (measured 2026-12-15, before
-//! the brightness jitter: one disengagement, 250.0 m, vs 10.9 m).
+//! (five DDPG learners with TD3's critics on the camera frames through the paper's conv
+//! encoder, driving with their mean action) trains for 10 episodes on seed 1, then drives the
+//! 250 m test route; it must average more than twice the zero policy's metres per
+//! disengagement on the same route (measured 2026-12-19: no disengagement, 250.0 m, vs 10.9 m,
+//! at one thread and at two).
 //!
-//! About a minute on the development machine's 2 cores, so it runs in CI, but only in the
+//! About two minutes on the development machine's 2 cores, so it runs in CI, but only in the
 //! default-features invocation of `.ci/run` (the `camera` feature changes nothing here).
 //! After 10 episodes the route is clean on most seeds but not on all (see
-//! `benches/learning.sh` and the README), so the test trains for 20. `cargo test -p l2d-agent --test learning` checks
+//! `benches/learning.sh` and the README). `cargo test -p l2d-agent --test learning` checks
 //! the same learner on the true lane pose in seconds.
 
 mod common;
@@ -35,13 +36,13 @@ fn run(dir: &std::path::Path, extra: &[&str]) -> f64 {
 
 #[test]
 #[cfg_attr(feature = "camera", ignore = "run by the default-features invocation")]
-fn twenty_episodes_from_pixels_beat_the_zero_policy() {
+fn ten_episodes_from_pixels_beat_the_zero_policy() {
     let (zero_dir, learned_dir) = (scratch("pixels-zero"), scratch("pixels-learned"));
     let zero = run(&zero_dir, &["--policy", "zero", "--tasks", "test"]);
-    let learned = run(&learned_dir, &["--tasks", "train*20,test"]);
+    let learned = run(&learned_dir, &["--tasks", "train*10,test"]);
     assert!(
         learned > 2.0 * zero,
-        "after 20 training episodes from pixels: {learned:.1} m per disengagement; the zero \
+        "after 10 training episodes from pixels: {learned:.1} m per disengagement; the zero \
          policy: {zero:.1} m (run folders {} and {})",
         zero_dir.display(),
         learned_dir.display()

@@ -282,7 +282,9 @@ fn an_ensemble_undoes_resumes_and_reloads_exactly() {
         "{names:?}"
     );
     let single = scratch("ens-single");
-    run_ok(&new_run(&single, "train*2,test"));
+    let mut one = new_run(&single, "train*2,test");
+    one.extend(["--set".to_string(), "learner.ensemble=1".to_string()]);
+    run_ok(&one);
     assert!(
         rm != outcome(&single).0,
         "the ensemble is not the single learner"

@@ -195,19 +195,23 @@ pub struct LearnerConfig {
     /// units 12 of 20. The figures quoted at the other fields were measured with 8.
     pub hidden: usize,
     /// Members of the learned policy from pixels (`agent.state = "pixels"`): K learners,
-    /// each with its own networks, Adam, replay priorities and generators, all storing the
-    /// same transitions (their frames held once for all: [`Learner::remember_group`]) and
-    /// optimised in turn after each training episode; the policy drives with the mean of
-    /// their actions ([`crate::policy::LearnedPolicy`]). K multiplies the optimisation time
-    /// and the networks' part of memory and of an undo snapshot (0.58 MB each by default);
-    /// each member past the first adds about 24 bytes per replay slot (its priorities and
-    /// sum tree), not another copy of the frames. 1: one learner.
-    /// With 3 (seeds 1–60, 10 training episodes, measured 2026-12-18 and 19): 47 of the 60
-    /// test routes clean against 43 with 1, and 765 of 1,200 drives clean over routes
-    /// 500000–500019 (`l2d sim roads`; 63.8% against 60.0%, the standard error of that
-    /// difference about 4 points), at three times the optimisation time (median 9.5 s per
-    /// episode against 3.1 s on one thread): not enough for the default
-    /// (`benches/README.md`).
+    /// each with its own networks, Adam, replay priorities and generators (member 0 is the
+    /// single learner), all storing the same transitions (their frames held once for all:
+    /// [`Learner::remember_group`]) and optimised after each training episode, in parallel
+    /// on the rayon pool; the policy drives with the mean of their actions
+    /// ([`crate::policy::LearnedPolicy`]). K multiplies the optimisation's work and the
+    /// networks' part of memory and of an undo snapshot (0.58 MB each); each member past the
+    /// first adds about 34 bytes per replay slot (its priorities and sum tree), not another
+    /// copy of the frames. 1: one learner; default 5 (not in the paper).
+    /// Why 5: a road never seen in training. 10 training episodes per seed, each policy then
+    /// driven over the 20 routes 500000–500019 (`benches/learning.sh` with
+    /// `L2D_BENCH_ROUNDS=1`, then `benches/roads.sh`; measured 2026-12-18 and 19): over seeds
+    /// 1–60 five learners drove 876 of the 1,200 drives clean (73.0%), one learner 720
+    /// (60.0%); on seeds 31–60, where all three were run, five drove 3.2 more of the 20 roads
+    /// per seed than one (standard error 0.95) and three 0.6 more (1.2). The seeds' own test
+    /// routes: 46, 43 and 47 of 60 clean with five, one and three. The price is optimisation
+    /// time: 500 steps per member after an episode took 8.5–9.0 s with five members on two
+    /// threads against 2.4–2.6 s with one (14.7–15.7 s with five on one thread).
     pub ensemble: usize,
     /// Bound of the uniform initialisation of the heads' output layers (Lillicrap et al.:
     /// 3e-3).
@@ -343,7 +347,7 @@ impl Default for LearnerConfig {
             conv_layers: 4,
             mlp_encoder: vec![],
             hidden: 64,
-            ensemble: 1,
+            ensemble: 5,
             final_init: 3e-3,
             layer_norm: true,
             augment_pad: 4,

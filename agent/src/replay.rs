@@ -30,7 +30,7 @@
 //! # Groups
 //! An ensemble's members store the same transitions; [`Replay::push_group`] keeps their slot
 //! data (frames, scalars, actions, rewards, flags) once, in shared chunks, while each member
-//! keeps its own priorities, sum tree and never-sampled queue (about 24 bytes per slot).
+//! keeps its own priorities, sum tree and never-sampled queue (about 34 bytes per slot).
 //!
 //! # Snapshots
 //! [`Replay::snapshot`] clones the slot vectors, which are copy-on-write in chunks
