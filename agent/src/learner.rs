@@ -942,15 +942,7 @@ impl Learner {
         next: &Obs,
         done: bool,
     ) -> Result<()> {
-        self.check_obs(obs)?;
-        self.check_obs(next)?;
-        self.replay.push(
-            (obs.image.unwrap_or(&[]), obs.scalars),
-            action,
-            reward,
-            (next.image.unwrap_or(&[]), next.scalars),
-            done,
-        )
+        Self::remember_group(std::slice::from_mut(self), obs, action, reward, next, done)
     }
 
     /// [`Learner::remember`] for every member of an ensemble (learners of one spec that
