@@ -5,8 +5,8 @@
 //! disengagement on the same route (measured 2026-12-19: no disengagement, 250.0 m, vs 10.9 m,
 //! at one thread and at two).
 //!
-//! About four and a half minutes in a clean-clone CI run on the development machine's 2 cores
-//! (266 s on 2026-12-19), so it runs in CI, but only in the default-features invocation of
+//! About two and a half minutes on the development machine's 2 cores (138 s when quiet,
+//! 2026-12-19), so it runs in CI, but only in the default-features invocation of
 //! `.ci/run` (the `camera` feature changes nothing here).
 //! After 10 episodes the route is clean on most seeds but not on all (see
 //! `benches/learning.sh` and the README). `cargo test -p l2d-agent --test learning` checks
