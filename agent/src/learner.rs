@@ -211,7 +211,9 @@ pub struct LearnerConfig {
     /// per seed than one (standard error 0.95) and three 0.6 more (1.2). The seeds' own test
     /// routes: 46, 43 and 47 of 60 clean with five, one and three. The price is optimisation
     /// time: 500 steps per member after an episode took 8.5–9.0 s with five members on two
-    /// threads against 2.4–2.6 s with one (14.7–15.7 s with five on one thread).
+    /// threads against 2.4–2.6 s with one (14.7–15.7 s with five on one thread). Ten
+    /// members (measured 2026-12-20 on seeds 1–5 and 41–60) drove 368 of 500 road drives
+    /// clean against five's 386, at 15.6–16.7 s on two threads.
     pub ensemble: usize,
     /// Bound of the uniform initialisation of the heads' output layers (Lillicrap et al.:
     /// 3e-3).
