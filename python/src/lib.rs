@@ -384,7 +384,7 @@ impl Sim {
         match c.kind {
             Some(EpisodeKind::Train { episode }) => {
                 d.set_item("route", "train")?;
-                d.set_item("episode", episode)?;
+                d.set_item("train_episode", episode)?;
             }
             Some(EpisodeKind::Test { start_m }) => {
                 d.set_item("route", "test")?;

@@ -61,7 +61,7 @@ def test_reset_seed_picks_l2d_roads():
     _, a0 = env.reset(seed=5)
     _, a1 = env.reset()
     _, a2 = env.reset()
-    assert (a0["episode"], a1["episode"], a2["episode"]) == (0, 1, 2)
+    assert (a0["train_episode"], a1["train_episode"], a2["train_episode"]) == (0, 1, 2)
     assert len({a0["road_seed"], a1["road_seed"], a2["road_seed"]}) == 3
     # The same seed starts the same sequence of training roads.
     _, b0 = env.reset(seed=5)
