@@ -20,8 +20,11 @@ fn main() -> anyhow::Result<()> {
         0,
         Duration::from_secs_f64(secs),
     )?;
+    let cpu = r
+        .steps_per_cpu_s()
+        .map_or(String::new(), |c| format!(", {c:.0} per CPU-second"));
     eprintln!(
-        "{:.0} policy steps/s ({} steps, {} episodes, {:.2} s)",
+        "{:.0} policy steps/s{cpu} ({} steps, {} episodes, {:.2} s)",
         r.steps_per_s, r.steps, r.episodes, r.seconds
     );
     Ok(())

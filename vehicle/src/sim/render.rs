@@ -409,6 +409,35 @@ impl Scene {
         if img.width != cam.width || img.height != cam.height {
             *img = Image::new(cam.width, cam.height);
         }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked just above.
+            unsafe { self.render_avx2(cam, haze, x, y, yaw, img) };
+            return;
+        }
+        self.render_pixels(cam, haze, x, y, yaw, img);
+    }
+
+    /// [`Scene::render_pixels`] compiled for AVX2: the same operations in the same order
+    /// (Rust never fuses a multiply and an add by itself), so the same bytes, with the newer
+    /// instruction encodings and SSE4.1's rounding (`vehicle/tests/sim_bytes.rs` checks it).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn render_avx2(
+        &self,
+        cam: &Camera,
+        haze: &[f32],
+        x: f32,
+        y: f32,
+        yaw: f32,
+        img: &mut Image,
+    ) {
+        self.render_pixels(cam, haze, x, y, yaw, img);
+    }
+
+    /// Every pixel of the frame (`img` has the camera's size).
+    #[inline(always)]
+    fn render_pixels(&self, cam: &Camera, haze: &[f32], x: f32, y: f32, yaw: f32, img: &mut Image) {
         let (sy, cy) = yaw.sin_cos();
         let atm = &self.atm;
         // A per-pose key for the rain streaks: they change as the car moves.
