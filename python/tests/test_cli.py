@@ -66,7 +66,8 @@ def test_zero_policy_drives_what_l2d_run_drives(l2d, tmp_path, seed):
     cfg = json.loads((run / "config.json").read_text())
     zero = cfg["agent"]["zero_speed_kmh"]
     rust = [e for e in summary["episodes"] if e["task"] == "test"]
-    py = drive_test_route(lambda obs: np.array([0.0, zero], np.float32), seed, config=cfg)
+    limit = cfg["agent"]["test_max_disengagements"]
+    py = drive_test_route(lambda obs: np.array([0.0, zero], np.float32), seed, limit, config=cfg)
     assert len(py.segments) == len(rust) > 1
     for p, r in zip(py.segments, rust):
         assert np.float32(p.start_m) == np.float32(r["start_m"])
