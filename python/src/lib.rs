@@ -49,20 +49,21 @@ impl Route {
     }
 }
 
-/// The defaults as JSON, with `base` (an l2d config, any subset of keys; its other
-/// sections are ignored) merged over them and then every `(dotted key, JSON value)` of
-/// `sets`. Errors name the key.
+/// The defaults, with `base` (an l2d config, any subset of keys; its other sections are
+/// ignored) over them and then every `(dotted key, JSON value)` of `sets`. Errors name the
+/// key.
 fn compose(base: Option<&str>, sets: &[(String, String)]) -> Result<EnvConfig, String> {
-    let mut value = serde_json::to_value(EnvConfig::default()).map_err(|e| e.to_string())?;
+    let mut start = EnvConfig::default();
     if let Some(text) = base {
         let mut overlay: Value =
             serde_json::from_str(text).map_err(|e| format!("config: not JSON: {e}"))?;
         if let Value::Object(map) = &mut overlay {
             map.retain(|k, _| matches!(k.as_str(), "sim" | "camera" | "control"));
         }
-        from_value(overlay.clone()).map_err(|e| format!("config: {e}"))?;
-        merge(&mut value, overlay);
+        // Every struct is `serde(default)`: the keys it lacks keep their defaults.
+        start = from_value(overlay).map_err(|e| format!("config: {e}"))?;
     }
+    let mut value = serde_json::to_value(start).map_err(|e| e.to_string())?;
     for (key, raw) in sets {
         let mut node = &mut value;
         for part in key.split('.') {
@@ -84,17 +85,6 @@ fn from_value(value: Value) -> Result<EnvConfig, String> {
         let path = e.path().to_string();
         format!("key `{path}`: {}", e.into_inner())
     })
-}
-
-fn merge(base: &mut Value, overlay: Value) {
-    match (base, overlay) {
-        (Value::Object(b), Value::Object(o)) => {
-            for (k, v) in o {
-                merge(b.entry(k).or_insert(Value::Null), v);
-            }
-        }
-        (b, o) => *b = o,
-    }
 }
 
 /// The few ranges the environment itself depends on (the observation and action spaces,
