@@ -203,6 +203,7 @@ impl Core {
             end,
             applied,
             truth,
+            ..
         } = vehicle.step(action).map_err(|e| format!("{e:#}"))?;
         self.ended = end;
         Ok(StepOut {
