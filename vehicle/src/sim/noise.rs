@@ -53,11 +53,12 @@ fn smooth(t: f32) -> f32 {
     t * t * (3.0 - 2.0 * t)
 }
 
-const TABLE_N: usize = 128;
-const TABLE_MASK: i32 = TABLE_N as i32 - 1;
+/// Side of the lattice table, cells.
+pub(crate) const TABLE_N: usize = 128;
+pub(crate) const TABLE_MASK: i32 = TABLE_N as i32 - 1;
 
 /// Lattice values in [-1, 1), `TABLE_N × TABLE_N`, row-major.
-static TABLE: [f32; TABLE_N * TABLE_N] = build_table();
+pub(crate) static TABLE: [f32; TABLE_N * TABLE_N] = build_table();
 
 const fn build_table() -> [f32; TABLE_N * TABLE_N] {
     let mut t = [0.0_f32; TABLE_N * TABLE_N];
@@ -70,8 +71,9 @@ const fn build_table() -> [f32; TABLE_N * TABLE_N] {
     t
 }
 
+/// Where seed `seed` starts in [`TABLE`], `(column, row)` before wrapping.
 #[inline(always)]
-fn seed_offset(seed: u32) -> (i32, i32) {
+pub(crate) fn seed_offset(seed: u32) -> (i32, i32) {
     let h = seed.wrapping_mul(0x9e37_79b9);
     ((h >> 18) as i32, (h >> 25) as i32)
 }

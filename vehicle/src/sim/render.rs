@@ -16,6 +16,9 @@ use super::weather::{Atmosphere, Rgb};
 use crate::Image;
 use crate::camera::CameraConfig;
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+
 /// Ground hits farther than this are drawn as pure haze, metres.
 const MAX_GROUND_M: f32 = 3000.0;
 /// The highest the distant tree line reaches above the horizon, radians.
@@ -58,6 +61,45 @@ pub struct Camera {
     pixel_rad: f32,
     /// Whether pixels are small enough for the clouds' fine octave.
     fine_clouds: bool,
+    /// The rays' fields one array each, for the SIMD path.
+    lanes: RayLanes,
+}
+
+/// [`Ray`]'s fields as one array per field (structure of arrays), pixel order.
+#[derive(Clone, Debug, Default)]
+struct RayLanes {
+    fwd: Vec<f32>,
+    left: Vec<f32>,
+    dist: Vec<f32>,
+    foot_u: Vec<f32>,
+    foot_v: Vec<f32>,
+    inv_foot: Vec<f32>,
+    elev: Vec<f32>,
+    sky_t: Vec<f32>,
+    cloud_k: Vec<f32>,
+    cloud_r: Vec<f32>,
+    az_cos: Vec<f32>,
+    az_sin: Vec<f32>,
+}
+
+impl RayLanes {
+    fn new(rays: &[Ray]) -> RayLanes {
+        let field = |f: fn(&Ray) -> f32| rays.iter().map(f).collect();
+        RayLanes {
+            fwd: field(|r| r.fwd),
+            left: field(|r| r.left),
+            dist: field(|r| r.dist),
+            foot_u: field(|r| r.foot_u),
+            foot_v: field(|r| r.foot_v),
+            inv_foot: field(|r| r.inv_foot),
+            elev: field(|r| r.elev),
+            sky_t: field(|r| r.sky_t),
+            cloud_k: field(|r| r.cloud_k),
+            cloud_r: field(|r| r.cloud_r),
+            az_cos: field(|r| r.az_cos),
+            az_sin: field(|r| r.az_sin),
+        }
+    }
 }
 
 impl Camera {
@@ -131,6 +173,7 @@ impl Camera {
         Camera {
             width: w,
             height: h,
+            lanes: RayLanes::new(&rays),
             rays,
             pixel_rad: 1.0 / f,
             fine_clouds: 1.0 / f < 0.006,
@@ -146,6 +189,20 @@ impl Camera {
     pub fn height(&self) -> usize {
         self.height
     }
+}
+
+/// The per-frame constants of one pose.
+#[derive(Clone, Copy, Debug)]
+struct Frame {
+    x: f32,
+    y: f32,
+    /// Sine and cosine of the car's heading.
+    sy: f32,
+    cy: f32,
+    /// The rain streaks' per-pose hash key.
+    frame_key: u32,
+    streak_len: f32,
+    streak_w: f32,
 }
 
 /// What a pixel shows (see [`Scene::surfaces`]); `dist_m` is the distance along the ray.
@@ -409,68 +466,72 @@ impl Scene {
         if img.width != cam.width || img.height != cam.height {
             *img = Image::new(cam.width, cam.height);
         }
+        let fr = self.frame(cam, x, y, yaw);
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2, checked just above.
-            unsafe { self.render_avx2(cam, haze, x, y, yaw, img) };
+        if x.is_finite() && y.is_finite() && yaw.is_finite() && avx2::available() {
+            // SAFETY: the CPU has AVX2 and FMA-free float semantics are the same (checked).
+            unsafe { avx2::render(self, cam, haze, &fr, img) };
             return;
         }
-        self.render_pixels(cam, haze, x, y, yaw, img);
+        self.render_scalar(cam, haze, &fr, img);
     }
 
-    /// [`Scene::render_pixels`] compiled for AVX2: the same operations in the same order
-    /// (Rust never fuses a multiply and an add by itself), so the same bytes, with the newer
-    /// instruction encodings and SSE4.1's rounding (`vehicle/tests/sim_bytes.rs` checks it).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn render_avx2(
-        &self,
-        cam: &Camera,
-        haze: &[f32],
-        x: f32,
-        y: f32,
-        yaw: f32,
-        img: &mut Image,
-    ) {
-        self.render_pixels(cam, haze, x, y, yaw, img);
-    }
-
-    /// Every pixel of the frame (`img` has the camera's size).
-    #[inline(always)]
-    fn render_pixels(&self, cam: &Camera, haze: &[f32], x: f32, y: f32, yaw: f32, img: &mut Image) {
+    /// The per-frame constants of the pose `(x, y, yaw)`.
+    fn frame(&self, cam: &Camera, x: f32, y: f32, yaw: f32) -> Frame {
         let (sy, cy) = yaw.sin_cos();
-        let atm = &self.atm;
-        // A per-pose key for the rain streaks: they change as the car moves.
-        let frame_key = noise::hash2(
-            x.to_bits() as i32,
-            y.to_bits() as i32,
-            yaw.to_bits() ^ self.seed,
-        );
-        let streak_len = (cam.height as f32 / 10.0).max(2.0);
-        let streak_w = (cam.width as f32 / 160.0).max(1.0);
-        let rain = atm.rain > 0.0;
+        Frame {
+            x,
+            y,
+            sy,
+            cy,
+            // A per-pose key for the rain streaks: they change as the car moves.
+            frame_key: noise::hash2(
+                x.to_bits() as i32,
+                y.to_bits() as i32,
+                yaw.to_bits() ^ self.seed,
+            ),
+            streak_len: (cam.height as f32 / 10.0).max(2.0),
+            streak_w: (cam.width as f32 / 160.0).max(1.0),
+        }
+    }
+
+    /// Every pixel of the frame, one at a time (`img` has the camera's size): the reference
+    /// the SIMD path ([`avx2`]) reproduces to the bit.
+    fn render_scalar(&self, cam: &Camera, haze: &[f32], fr: &Frame, img: &mut Image) {
         let pixels = img.data.chunks_exact_mut(3).zip(cam.rays.iter().zip(haze));
         for (k, (px, (ray, &h))) in pixels.enumerate() {
-            let mut c = if ray.dist.is_finite() {
-                let wx = x + ray.fwd * cy - ray.left * sy;
-                let wy = y + ray.fwd * sy + ray.left * cy;
-                let surf = self.ground(wx, wy, ray, sy, cy);
-                mix(atm.haze, surf, h)
-            } else {
-                self.sky(ray, sy, cy, cam.pixel_rad, cam.fine_clouds)
-            };
-            if rain {
-                let (u, v) = ((k % cam.width) as f32, (k / cam.width) as f32);
-                let col = noise::fast_floor((u + 0.3 * v) / streak_w);
-                let seg = noise::fast_floor(v / streak_len + hash_unit(col, 3, frame_key) * 4.0);
-                if hash_unit(col, seg, frame_key) > 0.95 {
-                    c = mix(c, [0.85, 0.87, 0.9], 0.15 * atm.rain);
-                }
-            }
+            let c = self.rain(self.pixel(cam, ray, h, fr), cam, k, fr);
             px[0] = to_u8(c[0]);
             px[1] = to_u8(c[1]);
             px[2] = to_u8(c[2]);
         }
+    }
+
+    /// The colour of one pixel before rain: the hazed ground or the sky.
+    #[inline(always)]
+    fn pixel(&self, cam: &Camera, ray: &Ray, h: f32, fr: &Frame) -> Rgb {
+        if ray.dist.is_finite() {
+            let wx = fr.x + ray.fwd * fr.cy - ray.left * fr.sy;
+            let wy = fr.y + ray.fwd * fr.sy + ray.left * fr.cy;
+            let surf = self.ground(wx, wy, ray, fr.sy, fr.cy);
+            mix(self.atm.haze, surf, h)
+        } else {
+            self.sky(ray, fr.sy, fr.cy, cam.pixel_rad, cam.fine_clouds)
+        }
+    }
+
+    /// Pixel `k`'s colour `c` with the rain streaks over it (when it rains).
+    #[inline(always)]
+    fn rain(&self, mut c: Rgb, cam: &Camera, k: usize, fr: &Frame) -> Rgb {
+        if self.atm.rain > 0.0 {
+            let (u, v) = ((k % cam.width) as f32, (k / cam.width) as f32);
+            let col = noise::fast_floor((u + 0.3 * v) / fr.streak_w);
+            let seg = noise::fast_floor(v / fr.streak_len + hash_unit(col, 3, fr.frame_key) * 4.0);
+            if hash_unit(col, seg, fr.frame_key) > 0.95 {
+                c = mix(c, [0.85, 0.87, 0.9], 0.15 * self.atm.rain);
+            }
+        }
+        c
     }
 
     /// What each pixel of the camera's view from `(x, y, yaw)` shows (row-major), for tests
