@@ -96,6 +96,14 @@ fn simd_frames_equal_scalar_frames() {
             hfov_deg: 120.0,
             ..Default::default()
         },
+        // Pixels small enough for the clouds' fine octave.
+        CameraConfig {
+            width: 320,
+            height: 64,
+            hfov_deg: 30.0,
+            pitch_deg: -1.0,
+            ..Default::default()
+        },
     ];
     let mut frames = 0;
     for seed in 0..15_u64 {
@@ -117,7 +125,7 @@ fn simd_frames_equal_scalar_frames() {
             for s in [0.0, 61.3, 187.9] {
                 for lat in [-5.0, -1.2, 0.0, 0.9, 3.5, 45.0] {
                     for dyaw in [-0.7, 0.0, 0.2, 1.9] {
-                        if ci == 2 && dyaw != 0.2 {
+                        if ci >= 2 && dyaw != 0.2 {
                             continue;
                         }
                         let p = road.point_at(s, lat);
