@@ -6,6 +6,9 @@
 //! edges are box-filtered over it and texture octaves finer than it fade to their mean, so
 //! small frames do not shimmer as the car moves. Every texture is hash-based noise of the
 //! world position and the road's seed: the same seed and pose give the same bytes.
+//!
+//! Where the CPU has AVX2 the pixels are drawn eight at a time (`avx2`), with the same
+//! bytes as the scalar loop here.
 
 use std::f32::consts::TAU;
 use std::sync::Arc;
@@ -469,7 +472,7 @@ impl Scene {
         let fr = self.frame(cam, x, y, yaw);
         #[cfg(target_arch = "x86_64")]
         if x.is_finite() && y.is_finite() && yaw.is_finite() && avx2::available() {
-            // SAFETY: the CPU has AVX2 and FMA-free float semantics are the same (checked).
+            // SAFETY: the CPU has AVX2 (checked just above).
             unsafe { avx2::render(self, cam, haze, &fr, img) };
             return;
         }

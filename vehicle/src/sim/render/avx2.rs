@@ -717,9 +717,10 @@ pub(super) unsafe fn render(sc: &Scene, cam: &Camera, haze: &[f32], fr: &Frame, 
         }
         if rain {
             let mut ch = [store(c[0]), store(c[1]), store(c[2])];
-            for j in 0..8 {
-                let r = sc.rain([ch[0][j], ch[1][j], ch[2][j]], cam, k + j, fr);
-                (ch[0][j], ch[1][j], ch[2][j]) = (r[0], r[1], r[2]);
+            let [r, g, b] = &mut ch;
+            let lanes = r.iter_mut().zip(g.iter_mut()).zip(b.iter_mut());
+            for (j, ((r, g), b)) in lanes.enumerate() {
+                [*r, *g, *b] = sc.rain([*r, *g, *b], cam, k + j, fr);
             }
             c = [load(&ch[0], 0), load(&ch[1], 0), load(&ch[2], 0)];
         }
@@ -731,8 +732,9 @@ pub(super) unsafe fn render(sc: &Scene, cam: &Camera, haze: &[f32], fr: &Frame, 
             px[3 * j + 2] = b[j] as u8;
         }
     }
-    for k in full..n {
-        let c = sc.rain(sc.pixel(cam, &cam.rays[k], haze[k], fr), cam, k, fr);
+    let tail = cam.rays.iter().zip(haze).enumerate().skip(full);
+    for (k, (ray, &h)) in tail {
+        let c = sc.rain(sc.pixel(cam, ray, h, fr), cam, k, fr);
         let px = &mut img.data[3 * k..3 * k + 3];
         px[0] = super::to_u8(c[0]);
         px[1] = super::to_u8(c[1]);
