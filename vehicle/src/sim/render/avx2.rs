@@ -4,268 +4,22 @@
 //! multiply-adds; `clamp`, `min` and `max` with Rust's NaN rules; divisions kept as
 //! divisions), and branches become selects between values the scalar code would have
 //! computed, so each pixel's bytes are the scalar path's (`tests.rs` compares them pixel for
-//! pixel, `vehicle/tests/sim_bytes.rs` pins them). The road projection stays scalar per lane
-//! (its walk is a data-dependent loop); all the shading after it is vectorised.
+//! pixel, `vehicle/tests/sim_bytes.rs` pins them). The road projection walks the polyline
+//! for all lanes at once until none moves.
 
 use std::arch::x86_64::*;
 
-use super::{Camera, FIELDS, Frame, MAX_HILL_RAD, RayLanes, Rgb, Scene, Verge, ground_rgb};
+use super::{Camera, FIELDS, Frame, MAX_HILL_RAD, RayLanes, Scene, Verge, ground_rgb};
 use crate::Image;
 use crate::sim::noise::{TABLE, TABLE_MASK, TABLE_N, seed_offset};
-use crate::sim::road::SPACING_M;
+use crate::sim::road::{SEG_FLOATS, SPACING_M};
+use lanes::*;
+
+mod lanes;
 
 /// Whether this CPU can run [`render`].
 pub(super) fn available() -> bool {
     is_x86_feature_detected!("avx2")
-}
-
-/// Eight `f32` lanes; comparisons give masks (all bits set where true) of the same type.
-#[derive(Clone, Copy)]
-struct F(__m256);
-
-/// Eight `i32` lanes.
-#[derive(Clone, Copy)]
-struct I(__m256i);
-
-/// A colour per lane.
-type C = [F; 3];
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn splat(v: f32) -> F {
-    F(_mm256_set1_ps(v))
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn splat3(c: Rgb) -> C {
-    [splat(c[0]), splat(c[1]), splat(c[2])]
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn load(s: &[f32], k: usize) -> F {
-    let s = &s[k..k + 8];
-    // SAFETY: the slice holds eight floats.
-    F(unsafe { _mm256_loadu_ps(s.as_ptr()) })
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn store(v: F) -> [f32; 8] {
-    let mut out = [0.0; 8];
-    // SAFETY: `out` holds eight floats.
-    unsafe { _mm256_storeu_ps(out.as_mut_ptr(), v.0) };
-    out
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn add(a: F, b: F) -> F {
-    F(_mm256_add_ps(a.0, b.0))
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn sub(a: F, b: F) -> F {
-    F(_mm256_sub_ps(a.0, b.0))
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn mul(a: F, b: F) -> F {
-    F(_mm256_mul_ps(a.0, b.0))
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn div(a: F, b: F) -> F {
-    F(_mm256_div_ps(a.0, b.0))
-}
-
-/// `a < b` (false where either is NaN, as in Rust).
-#[inline]
-#[target_feature(enable = "avx2")]
-fn lt(a: F, b: F) -> F {
-    F(_mm256_cmp_ps::<_CMP_LT_OQ>(a.0, b.0))
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn gt(a: F, b: F) -> F {
-    F(_mm256_cmp_ps::<_CMP_GT_OQ>(a.0, b.0))
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn ge(a: F, b: F) -> F {
-    F(_mm256_cmp_ps::<_CMP_GE_OQ>(a.0, b.0))
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn and(a: F, b: F) -> F {
-    F(_mm256_and_ps(a.0, b.0))
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn or(a: F, b: F) -> F {
-    F(_mm256_or_ps(a.0, b.0))
-}
-
-/// `!m & a`.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn andnot(m: F, a: F) -> F {
-    F(_mm256_andnot_ps(m.0, a.0))
-}
-
-/// `m ? a : b` per lane.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn sel(m: F, a: F, b: F) -> F {
-    F(_mm256_blendv_ps(b.0, a.0, m.0))
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn sel3(m: F, a: C, b: C) -> C {
-    [sel(m, a[0], b[0]), sel(m, a[1], b[1]), sel(m, a[2], b[2])]
-}
-
-/// One bit per lane of a mask.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn bits(m: F) -> i32 {
-    _mm256_movemask_ps(m.0)
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn any(m: F) -> bool {
-    bits(m) != 0
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn abs(a: F) -> F {
-    F(_mm256_and_ps(
-        a.0,
-        _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff)),
-    ))
-}
-
-/// `f32::clamp`: `if x < lo { lo }`, then `if x > hi { hi }` (NaN stays NaN).
-#[inline]
-#[target_feature(enable = "avx2")]
-fn clamp(x: F, lo: f32, hi: f32) -> F {
-    let (l, h) = (splat(lo), splat(hi));
-    let x = sel(lt(x, l), l, x);
-    sel(gt(x, h), h, x)
-}
-
-/// `f32::max` as LLVM lowers it on x86-64 (`maxss b, a`, then `b` where `a` is NaN).
-#[inline]
-#[target_feature(enable = "avx2")]
-fn fmax(a: F, b: F) -> F {
-    let m = F(_mm256_max_ps(b.0, a.0));
-    sel(F(_mm256_cmp_ps::<_CMP_UNORD_Q>(a.0, a.0)), b, m)
-}
-
-/// `f32::min`, as [`fmax`].
-#[inline]
-#[target_feature(enable = "avx2")]
-fn fmin(a: F, b: F) -> F {
-    let m = F(_mm256_min_ps(b.0, a.0));
-    sel(F(_mm256_cmp_ps::<_CMP_UNORD_Q>(a.0, a.0)), b, m)
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn mix3(a: C, b: C, t: F) -> C {
-    [
-        add(a[0], mul(sub(b[0], a[0]), t)),
-        add(a[1], mul(sub(b[1], a[1]), t)),
-        add(a[2], mul(sub(b[2], a[2]), t)),
-    ]
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn isplat(v: i32) -> I {
-    I(_mm256_set1_epi32(v))
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn iadd(a: I, b: I) -> I {
-    I(_mm256_add_epi32(a.0, b.0))
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn iand(a: I, b: I) -> I {
-    I(_mm256_and_si256(a.0, b.0))
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn ixor(a: I, b: I) -> I {
-    I(_mm256_xor_si256(a.0, b.0))
-}
-
-/// Wrapping `u32` multiplication.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn imul(a: I, b: u32) -> I {
-    I(_mm256_mullo_epi32(a.0, _mm256_set1_epi32(b as i32)))
-}
-
-/// `i32 as f32`.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn cvt(a: I) -> F {
-    F(_mm256_cvtepi32_ps(a.0))
-}
-
-/// [`crate::sim::noise::fast_floor`].
-#[inline]
-#[target_feature(enable = "avx2")]
-fn floor(x: F) -> I {
-    let t = _mm256_castps_si256(_mm256_add_ps(x.0, _mm256_set1_ps(12_582_912.0)));
-    let r = I(_mm256_sub_epi32(t, _mm256_set1_epi32(0x4b40_0000)));
-    // `r - (r as f32 > x) as i32`: the mask is -1 where true.
-    iadd(r, I(_mm256_castps_si256(gt(cvt(r), x).0)))
-}
-
-/// [`crate::sim::noise::hash2`].
-#[inline]
-#[target_feature(enable = "avx2")]
-fn hash2(ix: I, iy: I, seed: u32) -> I {
-    let mut h = ixor(
-        ixor(imul(ix, 0x8da6_b343), imul(iy, 0xd816_3841)),
-        isplat(seed.wrapping_mul(0xcb1a_b31f) as i32),
-    );
-    h = ixor(h, I(_mm256_srli_epi32::<15>(h.0)));
-    h = imul(h, 0x2c1b_3c6d);
-    h = ixor(h, I(_mm256_srli_epi32::<12>(h.0)));
-    h = imul(h, 0x297a_2d39);
-    ixor(h, I(_mm256_srli_epi32::<15>(h.0)))
-}
-
-/// `h % 5` for `u32` lanes (the quotient by multiplication with `2^34 / 5`, rounded up).
-#[inline]
-#[target_feature(enable = "avx2")]
-fn mod5(h: I) -> I {
-    let m = _mm256_set1_epi32(0xcccc_cccd_u32 as i32);
-    let even = _mm256_srli_epi64::<34>(_mm256_mul_epu32(h.0, m));
-    let odd = _mm256_srli_epi64::<34>(_mm256_mul_epu32(_mm256_srli_epi64::<32>(h.0), m));
-    let q = _mm256_blend_epi32::<0b1010_1010>(even, _mm256_slli_epi64::<32>(odd));
-    I(_mm256_sub_epi32(
-        h.0,
-        _mm256_mullo_epi32(q, _mm256_set1_epi32(5)),
-    ))
 }
 
 /// [`crate::sim::noise::value2`].
@@ -340,8 +94,8 @@ fn octave(x: F, y: F, lambda: f32, inv_foot: F, seed: u32, need: F) -> F {
     sel(m, mul(w, value2(mul(x, k), mul(y, k), seed)), zero)
 }
 
-/// The projection of each ground lane onto the road (scalar, [`crate::sim::road::Road::project_fast`])
-/// and the per-segment values the shading reads.
+/// [`crate::sim::road::Road::project_fast`] of the `gmask` lanes, and the per-segment values
+/// the shading reads.
 struct Projected {
     /// Lanes with a projection.
     valid: F,
@@ -359,46 +113,87 @@ struct Projected {
 
 #[inline]
 #[target_feature(enable = "avx2")]
-fn project(sc: &Scene, wx: F, wy: F, lanes: i32) -> Projected {
-    let (wx, wy) = (store(wx), store(wy));
-    let mut v = [[0.0_f32; 8]; 10];
-    for j in 0..8 {
-        if lanes >> j & 1 == 0 {
-            continue;
+fn project(sc: &Scene, x: F, y: F, gmask: F) -> Projected {
+    let road = &*sc.road;
+    let segs = road.packed_segments();
+    let g = road.grid_parts();
+    let (zero, one, izero) = (splat(0.0), splat(1.0), isplat(0));
+    let last = isplat((segs.len() / SEG_FLOATS) as i32 - 1);
+    // The grid's cell (1 m: the scalar code's `* (1.0 / CELL_M)` is exact), in bounds.
+    let cx = floor(sub(x, splat(g.x0)));
+    let cy = floor(sub(y, splat(g.y0)));
+    let inside = |c: I, n: usize| and(igt(c, isplat(-1)), igt(isplat(n as i32), c));
+    let inb = and(gmask, and(inside(cx, g.nx), inside(cy, g.ny)));
+    let cell = iadd(I(_mm256_mullo_epi32(cy.0, isplat(g.nx as i32).0)), cx);
+    // SAFETY: the lanes in bounds index a cell; the others are not read.
+    let seed = unsafe { gather_u32(g.cells, cell, inb) };
+    let valid = and(
+        inb,
+        not(F(_mm256_castsi256_ps(_mm256_cmpeq_epi32(
+            seed.0,
+            isplat(-1).0,
+        )))),
+    );
+    // Every lane's segment is below `last + 1` from here on (0 where not valid), so every
+    // gather below stays within the packed segments.
+    let mut i = isel(valid, I(_mm256_min_epi32(seed.0, last.0)), izero);
+    let field = |i: I, k: usize| {
+        // SAFETY: i <= last and k < SEG_FLOATS, so the index is within `segs`.
+        unsafe { gather(segs, imul(i, SEG_FLOATS as u32), k) }
+    };
+    let along = |i: I| {
+        let a = add(
+            mul(sub(x, field(i, 0)), field(i, 2)),
+            mul(sub(y, field(i, 1)), field(i, 3)),
+        );
+        (a, field(i, 4))
+    };
+    // Road::walk: forward while beyond the segment's end, backward while before its start.
+    let (mut a, mut len) = along(i);
+    let mut fwd = and(valid, gt(a, len));
+    let mut back = andnot(fwd, and(valid, lt(a, zero)));
+    loop {
+        fwd = and(fwd, and(igt(last, i), gt(a, len)));
+        back = and(back, and(igt(i, izero), lt(a, zero)));
+        if !any(or(fwd, back)) {
+            break;
         }
-        let Some(pr) = sc.road.project_fast([wx[j], wy[j]]) else {
-            continue;
-        };
-        let i = pr.segment;
-        let d = sc.road.segment_dir(i);
-        let vals = [
-            f32::from_bits(u32::MAX),
-            pr.lateral_m,
-            pr.s,
-            i as f32,
-            d[0],
-            d[1],
-            sc.wobble[i],
-            sc.wobble[i + 1],
-            sc.worn[i],
-            sc.worn[i + 1],
-        ];
-        for (row, val) in v.iter_mut().zip(vals) {
-            row[j] = val;
-        }
+        i = iadd(isub(i, mask_i(fwd)), mask_i(back));
+        (a, len) = along(i);
     }
-    let l = |r: usize| load(&v[r], 0);
+    // Road::on_segment.
+    let (gx, gy, ux, uy) = (field(i, 0), field(i, 1), field(i, 2), field(i, 3));
+    let (len, inv_len, kappa) = (field(i, 4), field(i, 5), field(i, 8));
+    let (dx, dy) = (sub(x, gx), sub(y, gy));
+    let along = add(mul(dx, ux), mul(dy, uy));
+    let t = sel(lt(along, zero), zero, along);
+    let t = sel(gt(t, len), len, t);
+    let cross = sub(mul(ux, dy), mul(uy, dx));
+    let (ex, ey) = (sub(dx, mul(t, ux)), sub(dy, mul(t, uy)));
+    let d = F(_mm256_sqrt_ps(add(mul(ex, ex), mul(ey, ey)).0));
+    let lat = sel(eq(t, along), neg(cross), sel(gt(cross, zero), neg(d), d));
+    let stretch = fmax(add(one, mul(lat, kappa)), splat(0.1));
+    let half = mul(splat(0.5), len);
+    let f = clamp(
+        mul(add(half, div(sub(along, half), stretch)), inv_len),
+        0.0,
+        1.0,
+    );
+    let seg = cvt(i);
+    let s = add(splat(road.s0()), mul(add(seg, f), splat(SPACING_M)));
+    // SAFETY: i + 1 <= segments, the last index of the per-sample tables.
+    let per_sample = |t: &[f32], k: usize| unsafe { gather(t, i, k) };
     Projected {
-        valid: l(0),
-        lat: l(1),
-        s: l(2),
-        seg: l(3),
-        dir_x: l(4),
-        dir_y: l(5),
-        wob0: l(6),
-        wob1: l(7),
-        worn0: l(8),
-        worn1: l(9),
+        valid,
+        lat,
+        s,
+        seg,
+        dir_x: ux,
+        dir_y: uy,
+        wob0: per_sample(&sc.wobble, 0),
+        wob1: per_sample(&sc.wobble, 1),
+        worn0: per_sample(&sc.worn, 0),
+        worn1: per_sample(&sc.worn, 1),
     }
 }
 
@@ -412,7 +207,7 @@ fn ground(sc: &Scene, l: &RayLanes, k: usize, fr: &Frame, gmask: F) -> C {
     let wx = sub(add(splat(fr.x), mul(fwd, cy)), mul(left, sy));
     let wy = add(add(splat(fr.y), mul(fwd, sy)), mul(left, cy));
     let inv_foot = load(&l.inv_foot, k);
-    let p = project(sc, wx, wy, bits(gmask));
+    let p = project(sc, wx, wy, gmask);
     let v = p.valid;
     let mut need_fields = andnot(v, gmask);
     if !any(v) {
@@ -578,7 +373,7 @@ fn fields(sc: &Scene, wx: F, wy: F, inv_foot: F, need: F) -> C {
     let (ca, sa) = (splat(sc.field_axes.0), splat(sc.field_axes.1));
     let thousand = splat(1000.0);
     let u = add(add(mul(wx, ca), mul(wy, sa)), thousand);
-    let neg_wx = F(_mm256_xor_ps(wx.0, _mm256_set1_ps(-0.0)));
+    let neg_wx = neg(wx);
     let v = add(add(mul(neg_wx, sa), mul(wy, ca)), thousand);
     let cu = floor(mul(u, splat(1.0 / 70.0)));
     let cv = floor(mul(v, splat(1.0 / 45.0)));
@@ -709,10 +504,7 @@ pub(super) unsafe fn render(sc: &Scene, cam: &Camera, haze: &[f32], fr: &Frame, 
             c = mix3(haze_rgb, surf, load(haze, k));
         }
         if gbits != 0xff {
-            let smask = F(_mm256_xor_ps(
-                gmask.0,
-                _mm256_castsi256_ps(_mm256_set1_epi32(-1)),
-            ));
+            let smask = not(gmask);
             c = sel3(gmask, c, sky(sc, cam, k, fr, smask));
         }
         if rain {

@@ -1,7 +1,7 @@
 //! The lookup grid of a road's polyline: per 1 m cell the segment nearest its centre, so
 //! that a world point near the road finds its segment in one load.
 
-use super::Seg;
+use super::{GridParts, Seg};
 use crate::sim::noise::fast_floor;
 
 /// Grid cell size of the nearest-segment lookup, metres.
@@ -62,6 +62,17 @@ impl Grid {
             ny,
             cells,
             band_m,
+        }
+    }
+
+    pub(super) fn parts(&self) -> GridParts<'_> {
+        debug_assert_eq!(CELL_M, 1.0);
+        GridParts {
+            x0: self.x0,
+            y0: self.y0,
+            nx: self.nx,
+            ny: self.ny,
+            cells: &self.cells,
         }
     }
 

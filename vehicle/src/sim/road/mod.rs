@@ -90,8 +90,10 @@ pub struct Road {
     grid: Grid,
 }
 
-/// One polyline segment, everything the projection reads in one place.
+/// One polyline segment, everything the projection reads in one place (`repr(C)`: nine
+/// `f32` without padding, read as such by [`Road::packed_segments`]).
 #[derive(Clone, Copy, Debug)]
+#[repr(C)]
 struct Seg {
     x: f32,
     y: f32,
@@ -102,6 +104,24 @@ struct Seg {
     heading: f32,
     d_heading: f32,
     kappa: f32,
+}
+
+/// Floats per segment in [`Road::packed_segments`]: x, y, ux, uy (the unit direction), len,
+/// 1 / len, heading, heading change, curvature.
+pub(crate) const SEG_FLOATS: usize = 9;
+const _: () = assert!(std::mem::size_of::<Seg>() == SEG_FLOATS * 4);
+
+/// The nearest-segment grid as plain data (see [`Road::grid_parts`]).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct GridParts<'a> {
+    /// World position of the first cell's corner, metres (cells are 1 m).
+    pub x0: f32,
+    pub y0: f32,
+    /// Cells across x and y.
+    pub nx: usize,
+    pub ny: usize,
+    /// Row-major, the segment nearest each cell or `u32::MAX`.
+    pub cells: &'a [u32],
 }
 
 impl Road {
@@ -390,6 +410,26 @@ impl Road {
     pub fn segment_dir(&self, i: usize) -> [f32; 2] {
         let g = &self.segs[i];
         [g.ux, g.uy]
+    }
+
+    /// The segments as [`SEG_FLOATS`] floats each, for the renderer's SIMD version of
+    /// [`Road::project_fast`].
+    pub(crate) fn packed_segments(&self) -> &[f32] {
+        // SAFETY: `Seg` is `repr(C)` with nine `f32` fields and no padding (asserted above),
+        // so the vector's memory is `segs.len() * SEG_FLOATS` initialised floats.
+        unsafe {
+            std::slice::from_raw_parts(self.segs.as_ptr().cast(), self.segs.len() * SEG_FLOATS)
+        }
+    }
+
+    /// The lookup grid of [`Road::project_fast`] as plain data, for the same.
+    pub(crate) fn grid_parts(&self) -> GridParts<'_> {
+        self.grid.parts()
+    }
+
+    /// `s` of the polyline's first sample (see [`Road::s_range`]).
+    pub(crate) fn s0(&self) -> f32 {
+        self.s0
     }
 
     /// Distance from the lane centre within which [`Road::project_fast`] answers, metres.
