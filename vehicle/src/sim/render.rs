@@ -70,6 +70,7 @@ pub struct Camera {
 
 /// [`Ray`]'s fields as one array per field (structure of arrays), pixel order.
 #[derive(Clone, Debug, Default)]
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 struct RayLanes {
     fwd: Vec<f32>,
     left: Vec<f32>,

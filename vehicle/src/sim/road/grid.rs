@@ -65,6 +65,7 @@ impl Grid {
         }
     }
 
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     pub(super) fn parts(&self) -> GridParts<'_> {
         debug_assert_eq!(CELL_M, 1.0);
         GridParts {

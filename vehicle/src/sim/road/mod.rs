@@ -108,11 +108,13 @@ struct Seg {
 
 /// Floats per segment in [`Road::packed_segments`]: x, y, ux, uy (the unit direction), len,
 /// 1 / len, heading, heading change, curvature.
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 pub(crate) const SEG_FLOATS: usize = 9;
 const _: () = assert!(std::mem::size_of::<Seg>() == SEG_FLOATS * 4);
 
 /// The nearest-segment grid as plain data (see [`Road::grid_parts`]).
 #[derive(Clone, Copy, Debug)]
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 pub(crate) struct GridParts<'a> {
     /// World position of the first cell's corner, metres (cells are 1 m).
     pub x0: f32,
@@ -414,6 +416,7 @@ impl Road {
 
     /// The segments as [`SEG_FLOATS`] floats each, for the renderer's SIMD version of
     /// [`Road::project_fast`].
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     pub(crate) fn packed_segments(&self) -> &[f32] {
         // SAFETY: `Seg` is `repr(C)` with nine `f32` fields and no padding (asserted above),
         // so the vector's memory is `segs.len() * SEG_FLOATS` initialised floats.
@@ -423,11 +426,13 @@ impl Road {
     }
 
     /// The lookup grid of [`Road::project_fast`] as plain data, for the same.
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     pub(crate) fn grid_parts(&self) -> GridParts<'_> {
         self.grid.parts()
     }
 
     /// `s` of the polyline's first sample (see [`Road::s_range`]).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     pub(crate) fn s0(&self) -> f32 {
         self.s0
     }
