@@ -197,7 +197,7 @@ fn project(sc: &Scene, x: F, y: F, gmask: F) -> Projected {
     }
 }
 
-/// The ground's colours of pixels `k..k + 8` ([`Scene::ground`]), `lanes` the ground lanes.
+/// The ground's colours of pixels `k..k + 8` ([`Scene::ground`]), `gmask` the ground lanes.
 #[inline]
 #[target_feature(enable = "avx2")]
 fn ground(sc: &Scene, l: &RayLanes, k: usize, fr: &Frame, gmask: F) -> C {
