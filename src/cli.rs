@@ -43,6 +43,8 @@ enum Cmd {
     Eval(crate::eval::EvalArgs),
     /// The VAE state's tools (`l2d vae show`).
     Vae(crate::vae_cmd::VaeArgs),
+    /// Drive the simulated CAN rig under random injected faults and print the fault table.
+    Soak(crate::soak_cmd::SoakArgs),
 }
 
 /// Options of the config, accepted by every subcommand.
@@ -219,6 +221,10 @@ pub fn dispatch(cli: Cli) -> Result<ExitCode> {
         Some(Cmd::Vae(a)) => {
             crate::vae_cmd::run(&a)?;
             Ok(ExitCode::SUCCESS)
+        }
+        Some(Cmd::Soak(a)) => {
+            let cfg = load_config(&cli.config, None)?;
+            crate::soak_cmd::run(&a, &cfg)
         }
         Some(Cmd::Config) => {
             println!("{}", load_config(&cli.config, None)?.to_json());

@@ -255,10 +255,9 @@ pub fn run(origin: Origin, tasks: Vec<Task>, args: &RunArgs) -> Result<ExitCode>
             }
             Event::Undone { task, index } => eprintln!("undone: {} {index}", task.name()),
             Event::Refused(why) => eprintln!("refused: {why}"),
-            Event::Error(e) => {
-                eprintln!("error: {e}");
-                failed = true;
-            }
+            // Printed once: a task rolled back is logged (to stderr too), the run's own
+            // failure is returned by `join` and printed by `main`.
+            Event::Error(_) => failed = true,
             _ => {}
         }
     }

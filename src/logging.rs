@@ -70,6 +70,10 @@ pub fn init(log_file: &Path, extra: Option<BoxedLayer>, stderr: bool) -> Result<
                 .with_writer(std::io::stderr)
                 .with_target(false)
                 .with_filter(filter)
+                // The run's final error is printed once, by `main`, not also here.
+                .with_filter(tracing_subscriber::filter::filter_fn(|m| {
+                    m.target() != l2d_agent::workflow::RUN_FAILED_TARGET
+                }))
                 .boxed(),
         );
     }

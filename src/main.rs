@@ -3,12 +3,14 @@
 
 mod cli;
 mod config;
+mod controller_bench;
 mod eval;
 mod headless;
 mod logging;
 mod roads_cmd;
 mod script;
 mod sim_cmd;
+mod soak_cmd;
 mod vae_cmd;
 mod vehicles;
 

@@ -60,10 +60,11 @@ pub struct BenchArgs {
     #[arg(long)]
     pub json: bool,
     /// Run only this benchmark: `sim` (simulator steps/s), `optimise` (250 optimisation
-    /// steps of the learner) or `inference` (the actor at batch 1).
+    /// steps of the learner), `inference` (the actor at batch 1) or `controller` (the CAN
+    /// controller's timing with every core optimising; only when asked).
     #[arg(long)]
     pub only: Option<String>,
-    /// Seconds the simulator benchmark runs.
+    /// Seconds the simulator (or controller) benchmark runs.
     #[arg(long, default_value_t = 3.0)]
     pub seconds: f64,
     /// The learner's input for `optimise` and `inference`, CxHxW (default: 3 channels at the
@@ -173,7 +174,7 @@ fn render(args: &RenderArgs, cfg: &Config) -> anyhow::Result<()> {
 
 /// Run `l2d bench`: the asked benchmarks (all by default), one JSON object or text lines.
 pub fn run_bench(args: &BenchArgs, cfg: &Config) -> anyhow::Result<()> {
-    const VALID: [&str; 3] = ["sim", "optimise", "inference"];
+    const VALID: [&str; 4] = ["sim", "optimise", "inference", "controller"];
     if let Some(only) = &args.only
         && !VALID.contains(&only.as_str())
     {
@@ -182,7 +183,11 @@ pub fn run_bench(args: &BenchArgs, cfg: &Config) -> anyhow::Result<()> {
             VALID.join(", ")
         )));
     }
-    let want = |b: &str| args.only.as_deref().is_none_or(|o| o == b);
+    // The controller's timing runs only when asked: it loads every core for `--seconds`.
+    let want = |b: &str| match args.only.as_deref() {
+        None => b != "controller",
+        Some(o) => o == b,
+    };
     if !(args.seconds.is_finite() && args.seconds > 0.0) {
         return Err(crate::usage(format!(
             "invalid --seconds {}: expected a positive number",
@@ -272,6 +277,9 @@ pub fn run_bench(args: &BenchArgs, cfg: &Config) -> anyhow::Result<()> {
         text.push(format!(
             "inference: actor at batch 1, median {ms:.3} ms of 1000 ({input_s})"
         ));
+    }
+    if want("controller") {
+        text.push(crate::controller_bench::run(args.seconds, cfg, &mut v)?);
     }
     if args.json {
         println!("{v}");

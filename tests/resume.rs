@@ -433,6 +433,12 @@ fn a_checkpoint_that_cannot_be_written_stops_the_run_and_keeps_the_previous_one(
             && err.contains("the car is stopped"),
         "{err}"
     );
+    // Printed once (not also as the log's ERROR line and an `error:` event line).
+    assert_eq!(
+        err.matches("cannot save the run after train").count(),
+        1,
+        "{err}"
+    );
     std::fs::remove_dir(&blocker).unwrap();
     let (code, err) = resume(&dir);
     assert_eq!(code, 0, "{err}");

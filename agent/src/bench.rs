@@ -458,6 +458,27 @@ fn filled_learner(
     Ok(l)
 }
 
+/// A load for timing other threads with rayon's pool saturated: the benchmark's learner
+/// ([`learner_optimise`]'s, `cfg.steps` ignored) optimises until `stop` is set; the steps
+/// done.
+pub fn optimise_until(
+    input: (usize, usize, usize),
+    cfg: &LearnerBenchConfig,
+    stop: &std::sync::atomic::AtomicBool,
+) -> anyhow::Result<u64> {
+    let cfg = LearnerBenchConfig {
+        steps: u32::MAX / 2,
+        ..cfg.clone()
+    };
+    let mut l = filled_learner(input, &cfg)?;
+    let mut done = 0u64;
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        let rep = l.optimise(&mut |_| !stop.load(std::sync::atomic::Ordering::Relaxed))?;
+        done += u64::from(rep.steps);
+    }
+    Ok(done)
+}
+
 /// The real learner's optimisation speed: [`crate::Learner::optimise`] with the paper's
 /// network and defaults on `c × h × w` images, `cfg.steps` steps of batch `cfg.batch` timed
 /// after `cfg.warmup` untimed ones, the replay holding `cfg.fill` random transitions. Runs on

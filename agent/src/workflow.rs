@@ -296,6 +296,10 @@ pub struct AgentHandle {
     pub thread: JoinHandle<Result<Summary>>,
 }
 
+/// The tracing target of the "run failed" log line: `l2d.log` records it, and a terminal
+/// logger may leave it out because the caller prints the error returned by [`join`].
+pub const RUN_FAILED_TARGET: &str = "l2d::run_failed";
+
 /// Wait for the agent thread to end: the run's final summary, or why it failed.
 pub fn join(thread: JoinHandle<Result<Summary>>) -> Result<Summary> {
     thread
@@ -575,7 +579,8 @@ impl Agent {
                 Ok(summary)
             }
             Err(e) => {
-                tracing::error!("run failed: {e:#}");
+                // The binary prints the run's error itself; this line is for l2d.log.
+                tracing::error!(target: RUN_FAILED_TARGET, "run failed: {e:#}");
                 self.emit(Event::Error(format!("{e:#}")));
                 self.emit(Event::Finished(Box::new(summary)));
                 Err(e)
@@ -942,7 +947,7 @@ impl Agent {
             steps += 1;
             distance += step.reward_m;
             if task == EpisodeTask::Train {
-                let terminal = step.end.is_some_and(|e| e.is_disengagement());
+                let terminal = step.end.is_some_and(|e| e.is_terminal());
                 self.policy.remember(
                     &obs,
                     &step.applied,

@@ -149,8 +149,13 @@ pub enum WatchdogReason {
     PolicyStale,
     /// No telemetry from the car for too long (100 ms by default).
     TelemetryStale,
-    /// The camera frame is too old.
+    /// The camera frame is too old, or the same picture repeats while the car moves.
     CameraStale,
+    /// The wheel speeds are implausible: the two wheels disagree, the speed jumps as no car
+    /// can, or the throttle pushes without the wheels turning (a stuck sensor).
+    WheelSpeedImplausible,
+    /// The CAN link failed (bus off, error passive, no acknowledgement).
+    LinkFault,
 }
 
 /// Why an episode ended.
@@ -190,6 +195,21 @@ impl EpisodeEnd {
             EpisodeEnd::TimeLimit => "time_limit".into(),
             EpisodeEnd::InvalidAction => "invalid_action".into(),
             EpisodeEnd::Stopped => "stopped".into(),
+        }
+    }
+
+    /// Whether the episode's last transition is terminal for learning: the policy's driving
+    /// caused the end (a takeover, the speed limit, a NaN action). A watchdog stop or a car
+    /// fault (the link, a sensor, the ECU's own timeout) is not the policy's doing, so it is
+    /// stored as a truncation, as are the route's end, the time limit and a stop.
+    pub fn is_terminal(&self) -> bool {
+        match self {
+            EpisodeEnd::Disengaged(r) => *r != DisengageReason::CarFault,
+            EpisodeEnd::SpeedLimit | EpisodeEnd::InvalidAction => true,
+            EpisodeEnd::Watchdog(_)
+            | EpisodeEnd::RouteComplete
+            | EpisodeEnd::TimeLimit
+            | EpisodeEnd::Stopped => false,
         }
     }
 

@@ -596,7 +596,7 @@ fn the_real_time_controller_thread_drives_and_its_watchdog_fires() {
     use std::sync::atomic::{AtomicBool, Ordering};
 
     let clock = Arc::new(RealClock::new());
-    let (l2d_end, mut car_end) = SimBus::pair("vcan-test");
+    let (l2d_end, mut car_end) = SimBus::pair_with_clock("vcan-test", Some(clock.clone() as Arc<dyn Clock>));
     let ecu = Arc::new(Mutex::new(SimEcu::new(
         &SimConfig::default(),
         &CameraConfig::default(),
@@ -666,6 +666,76 @@ fn the_real_time_controller_thread_drives_and_its_watchdog_fires() {
     assert!(!ecu.lock().unwrap().engaged());
     assert_eq!(ecu.lock().unwrap().reason(), CarReason::Requested);
     drop(v);
+    stop.store(true, Ordering::SeqCst);
+    ecu_thread.join().unwrap();
+}
+
+/// Dropping a real-time car brings it to rest and out of automation (REQUESTED), however
+/// long the brakes take, instead of leaving it to the ECU's command timeout.
+#[test]
+fn dropping_a_real_time_car_stops_it_before_the_thread_ends() {
+    use l2d_vehicle::can::SimBus;
+    use l2d_vehicle::can::ecu::SimEcu;
+    use l2d_vehicle::clock::{Clock, RealClock};
+    use std::sync::Mutex;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    let clock = Arc::new(RealClock::new());
+    let (l2d_end, mut car_end) = SimBus::pair_with_clock("vcan-drop", Some(clock.clone() as Arc<dyn Clock>));
+    let ecu = Arc::new(Mutex::new(SimEcu::new(
+        &SimConfig::default(),
+        &CameraConfig::default(),
+        SEED,
+        clock.clone(),
+        Duration::from_millis(100),
+    )));
+    let camera = ecu.lock().unwrap().camera();
+    let stop = Arc::new(AtomicBool::new(false));
+    let ecu_thread = {
+        let (ecu, stop, clock) = (ecu.clone(), stop.clone(), clock.clone());
+        std::thread::spawn(move || {
+            let mut next = clock.now();
+            while !stop.load(Ordering::SeqCst) {
+                ecu.lock().unwrap().tick(TICK, &mut car_end);
+                next += TICK;
+                if let Some(w) = next.checked_sub(clock.now()) {
+                    std::thread::sleep(w);
+                }
+            }
+        })
+    };
+    // Gentle brakes: from 9 km/h the stop takes well over the 500 ms the old drop waited.
+    let can = CanConfig {
+        interface: "vcan-drop".into(),
+        telemetry_timeout_ms: 1000,
+        camera_timeout_ms: 1000,
+        policy_timeout_ms: 300,
+        stop_brake: 0.1,
+        ..Default::default()
+    };
+    let mut v = CanVehicle::with_transport(
+        &can,
+        &ControlConfig::default(),
+        &CameraConfig::default(),
+        Box::new(l2d_end),
+        camera,
+        clock.clone(),
+    )
+    .unwrap();
+    ecu.lock()
+        .unwrap()
+        .reset(EpisodeKind::Test { start_m: 0.0 });
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
+    let (_, end) = drive(&mut v, go(9.0), 40);
+    assert_eq!(end, None);
+    let speed = ecu.lock().unwrap().world().unwrap().speed_kmh();
+    assert!(speed > 6.0, "{speed} km/h");
+    drop(v);
+    let e = ecu.lock().unwrap();
+    assert!(!e.engaged());
+    assert_eq!(e.reason(), CarReason::Requested, "left automation at l2d's request");
+    drop(e);
     stop.store(true, Ordering::SeqCst);
     ecu_thread.join().unwrap();
 }

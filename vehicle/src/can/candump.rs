@@ -15,6 +15,8 @@ pub struct CandumpWriter {
     path: PathBuf,
     out: BufWriter<File>,
     unflushed: usize,
+    /// A write failed: the error was reported; dropping does not report it again.
+    failed: bool,
 }
 
 impl CandumpWriter {
@@ -32,6 +34,7 @@ impl CandumpWriter {
             path,
             out: BufWriter::new(file),
             unflushed: 0,
+            failed: false,
         })
     }
 
@@ -42,9 +45,10 @@ impl CandumpWriter {
 
     /// Append one frame seen on `interface` at `unix_us` microseconds since the UNIX epoch.
     pub fn write(&mut self, unix_us: u64, interface: &str, frame: &CanFrame) -> Result<()> {
-        self.out
-            .write_all(line(unix_us, interface, frame).as_bytes())
-            .with_context(|| format!("cannot write CAN log {}", self.path.display()))?;
+        if let Err(e) = self.out.write_all(line(unix_us, interface, frame).as_bytes()) {
+            self.failed = true;
+            return Err(e).with_context(|| format!("cannot write CAN log {}", self.path.display()));
+        }
         self.unflushed += 1;
         if self.unflushed >= 1000 {
             self.flush()?;
@@ -55,15 +59,17 @@ impl CandumpWriter {
     /// Write buffered lines to the file.
     pub fn flush(&mut self) -> Result<()> {
         self.unflushed = 0;
-        self.out
-            .flush()
-            .with_context(|| format!("cannot write CAN log {}", self.path.display()))
+        let r = self.out.flush();
+        self.failed |= r.is_err();
+        r.with_context(|| format!("cannot write CAN log {}", self.path.display()))
     }
 }
 
 impl Drop for CandumpWriter {
     fn drop(&mut self) {
-        if let Err(e) = self.flush() {
+        if !self.failed
+            && let Err(e) = self.flush()
+        {
             tracing::error!("{e:#}");
         }
     }
@@ -113,9 +119,12 @@ pub fn parse_line(line: &str) -> Result<LogRecord> {
     if us.len() != 6 || !us.bytes().all(|b| b.is_ascii_digit()) {
         return Err(bad("timestamp needs exactly 6 decimals"));
     }
-    let time_us = s.parse::<u64>().map_err(|_| bad("timestamp seconds"))? * 1_000_000
-        + us.parse::<u64>()
-            .map_err(|_| bad("timestamp microseconds"))?;
+    let time_us = s
+        .parse::<u64>()
+        .ok()
+        .and_then(|s| s.checked_mul(1_000_000))
+        .and_then(|t| t.checked_add(us.parse::<u64>().ok()?))
+        .ok_or_else(|| bad("timestamp seconds out of range"))?;
     let (id, data) = frame
         .split_once('#')
         .ok_or_else(|| bad("frame without '#'"))?;
@@ -246,6 +255,85 @@ mod tests {
         std::fs::remove_dir_all(&dir).ok();
     }
 
+    use proptest::prelude::*;
+
+    /// A valid line of a protocol-like frame.
+    fn any_line() -> impl Strategy<Value = String> {
+        (
+            any::<u64>(),
+            prop_oneof![Just("can0"), Just("vcan0"), Just("sim")],
+            any::<bool>(),
+            0u32..0x2000_0000,
+            proptest::collection::vec(any::<u8>(), 0..=8),
+            any::<bool>(),
+        )
+            .prop_map(|(t, iface, ext, id, data, remote)| {
+                let f = CanFrame {
+                    id: if ext { id } else { id & 0x7FF },
+                    extended: ext,
+                    remote,
+                    len: data.len() as u8,
+                    data: {
+                        let mut d = [0u8; 8];
+                        if !remote {
+                            d[..data.len()].copy_from_slice(&data);
+                        }
+                        d
+                    },
+                };
+                line(t % 10_000_000_000_000_000, iface, &f)
+            })
+    }
+
+    /// A valid line with a few of its bytes replaced, inserted or removed.
+    fn mutated_line() -> impl Strategy<Value = String> {
+        (
+            any_line(),
+            proptest::collection::vec((any::<usize>(), any::<u8>(), 0u8..3), 1..4),
+        )
+            .prop_map(|(l, edits)| {
+                let mut b = l.into_bytes();
+                for (at, byte, op) in edits {
+                    let i = at % (b.len() + 1);
+                    match op {
+                        0 if i < b.len() => b[i] = byte,
+                        1 => b.insert(i, byte),
+                        _ if i < b.len() => {
+                            b.remove(i);
+                        }
+                        _ => {}
+                    }
+                }
+                String::from_utf8_lossy(&b).into_owned()
+            })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(10_000))]
+
+        /// Valid lines parse, and the parsed frame formats back to the same line.
+        #[test]
+        fn valid_lines_round_trip(l in any_line()) {
+            let r = parse_line(&l).unwrap();
+            prop_assert_eq!(line(r.time_us, &r.interface, &r.frame), l);
+        }
+
+        /// Mutated lines and random text give a named error or a clean parse, never a
+        /// panic; what parses formats to a line that parses to the same record.
+        #[test]
+        fn any_line_is_a_record_or_a_named_error(
+            l in prop_oneof![mutated_line(), ".{0,60}", proptest::collection::vec(any::<u8>(), 0..60).prop_map(|b| String::from_utf8_lossy(&b).into_owned())]
+        ) {
+            match parse_line(&l) {
+                Ok(r) => {
+                    let again = parse_line(&line(r.time_us, &r.interface, &r.frame)).unwrap();
+                    prop_assert_eq!(again, r);
+                }
+                Err(e) => prop_assert!(e.to_string().starts_with("bad candump line"), "{e}"),
+            }
+        }
+    }
+
     #[test]
     fn bad_lines_are_refused_with_the_line() {
         for l in [
@@ -255,6 +343,8 @@ mod tests {
             "(1700000000.000001) can0 123#0",
             "(1700000000.000001) can0 123#001122334455667788",
             "(1700000000.000001) can0 800#00",
+            "(99999999999999999999.000001) can0 100#00",
+            "(18446744073709.551616) can0 100#00",
         ] {
             let e = parse_line(l).unwrap_err().to_string();
             assert!(e.contains(l), "{e}");

@@ -21,6 +21,9 @@ use super::protocol::{
     StopReason, SysState, WheelSpeed,
 };
 use super::transport::Transport;
+
+mod checks;
+use checks::MOVING_KMH;
 use crate::camera::{Frame, FrameSource};
 use crate::control::{ActionLimiter, ControlConfig, SpeedController};
 use crate::{Action, EpisodeEnd, Image, LinkStatus, Observation, WatchdogReason};
@@ -73,6 +76,23 @@ pub enum Phase {
     Ended(EpisodeEnd),
 }
 
+/// How a policy step starts ([`Controller::begin_step`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Begin {
+    /// The action was applied (after the limiter); the step ends at episode tick `target`,
+    /// or earlier if the episode ends.
+    Acted {
+        /// The action applied.
+        applied: Action,
+        /// The episode tick the step ends at.
+        target: u64,
+    },
+    /// The episode has ended (between steps): report it.
+    Ended(EpisodeEnd),
+    /// No episode can run in this phase (before `wait_for_reset`).
+    NotReady(Phase),
+}
+
 /// The latest valid telemetry from the car, each with the time it arrived.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct CarTelemetry {
@@ -110,6 +130,9 @@ pub struct ControllerSettings {
     pub stop_brake: f32,
     /// How long a stop brakes before leaving automation anyway.
     pub stop_timeout: Duration,
+    /// After an episode's end, how long the car stays engaged and braking waiting for the
+    /// agent's next reset or stop before l2d brings it to rest and out of automation.
+    pub ended_timeout: Duration,
 }
 
 impl ControllerSettings {
@@ -122,6 +145,7 @@ impl ControllerSettings {
             camera_timeout: Duration::from_millis(u64::from(can.camera_timeout_ms)),
             stop_brake: can.stop_brake.clamp(0.0, 1.0),
             stop_timeout: Duration::from_secs_f32(can.stop_timeout_s.max(0.0)),
+            ended_timeout: Duration::from_millis(u64::from(can.ended_timeout_ms)),
         }
     }
 }
@@ -156,8 +180,18 @@ pub struct Controller {
     tx_errors: u64,
     rates: VecDeque<(Duration, u64, u64)>,
     link_error: Option<String>,
+    link_fault: Option<super::transport::LinkFault>,
     last_warning: Option<Duration>,
     interface: String,
+    /// Plausibility: a wheel-speed jump seen (the change, km/h), until the next reset.
+    speed_jump: Option<f32>,
+    /// Plausibility: since when the two wheels disagree.
+    wheels_disagree_since: Option<Duration>,
+    /// Plausibility: throttle × seconds spent while the wheels did not turn.
+    throttle_without_motion: f32,
+    /// The newest camera frame's time, its picture's hash, and since when that picture has
+    /// not changed.
+    camera_seen: Option<(Duration, u64, Duration)>,
 }
 
 impl std::fmt::Debug for Controller {
@@ -208,8 +242,13 @@ impl Controller {
             tx_errors: 0,
             rates: VecDeque::new(),
             link_error: None,
+            link_fault: None,
             last_warning: None,
             interface: interface.to_string(),
+            speed_jump: None,
+            wheels_disagree_since: None,
+            throttle_without_motion: 0.0,
+            camera_seen: None,
         }
     }
 
@@ -225,11 +264,14 @@ impl Controller {
         self.ticks += 1;
         self.now = now;
         loop {
-            match bus.try_recv() {
-                Ok(Some(frame)) => {
+            match bus.try_recv_stamped() {
+                Ok(Some((frame, at))) => {
                     self.rx_frames += 1;
+                    // The frame's age counts from its arrival, not from this tick: frames
+                    // queued during a stall are not fresh.
+                    let at = at.map_or(now, |t| t.min(now));
                     match self.decoder.decode(&frame) {
-                        Ok(d) => self.accept(d.msg, now),
+                        Ok(d) => self.accept(d.msg, at),
                         Err(e) => self.warn(now, &format!("{}: {e}", self.interface)),
                     }
                 }
@@ -243,6 +285,16 @@ impl Controller {
                 }
             }
         }
+        let fault = bus.link_fault();
+        if fault.is_some() && fault != self.link_fault {
+            tracing::error!(
+                "{}: CAN link fault: {}",
+                self.interface,
+                fault.expect("checked")
+            );
+        }
+        self.link_fault = fault;
+        self.watch_camera();
         self.integrate(now);
         self.rates.push_back((now, self.rx_frames, self.tx_frames));
         while self
@@ -276,7 +328,10 @@ impl Controller {
                 self.telemetry.state = Some((s, now));
                 self.state_fresh = true;
             }
-            Message::WheelSpeed(w) => self.telemetry.wheels = Some((w, now)),
+            Message::WheelSpeed(w) => {
+                self.check_wheels(&w, now);
+                self.telemetry.wheels = Some((w, now));
+            }
             Message::SteerReport(s) => self.telemetry.steer = Some((s, now)),
             // The decoder of node L2D refuses what L2D itself sends.
             Message::SteerCmd(_) | Message::PedalCmd(_) | Message::Heartbeat(_) => {}
@@ -316,7 +371,8 @@ impl Controller {
         match self.phase {
             Phase::Off | Phase::AwaitPlacement => {}
             Phase::Stopping { since, then } => {
-                let at_rest = self.speed_kmh() <= AT_REST_KMH;
+                // Only a fresh wheel speed says the car is at rest.
+                let at_rest = self.known_at_rest(now);
                 let disengaged = self.state_fresh && self.engaged().is_none();
                 if at_rest || disengaged || now.saturating_sub(since) >= self.set.stop_timeout {
                     if !at_rest && !disengaged {
@@ -343,18 +399,24 @@ impl Controller {
                 if self.state_fresh && self.engaged().is_some() {
                     self.limiter.reset(self.steering());
                     self.speed.reset();
+                    self.reset_plausibility();
                     self.hold_steer_deg = -self.steering() * self.set.max_steer_angle_deg;
                     self.action = None;
                     self.set_phase(Phase::Engaged);
                 }
             }
             Phase::Engaged => {
+                // Engaged and waiting for the first action: the car and the link are
+                // watched as while driving (the policy is not, it has not started).
                 if let Some(s) = state
                     && !s.engaged
                 {
                     self.set_phase(Phase::Ended(EpisodeEnd::Disengaged(
                         s.reason.disengage_reason(),
                     )));
+                } else if let Some(end) = self.check_link(now) {
+                    tracing::warn!("{}: engaged, waiting: {}", self.interface, end.label());
+                    self.set_phase(Phase::Ended(end));
                 }
             }
             Phase::Driving => {
@@ -366,50 +428,27 @@ impl Controller {
                     self.set_phase(Phase::Ended(end));
                 }
             }
-            Phase::Ended(_) => {}
+            Phase::Ended(end) => {
+                // The agent has not reset or stopped the car in time (it optimises, or it
+                // hangs): bring the car to rest and out of automation.
+                if self
+                    .ended_at
+                    .is_some_and(|t| now.saturating_sub(t) >= self.set.ended_timeout)
+                {
+                    tracing::warn!(
+                        "{}: no reset or stop {:.1} s after the episode ended ({}); bringing \
+                         the car to rest and out of automation",
+                        self.interface,
+                        self.set.ended_timeout.as_secs_f32(),
+                        end.label()
+                    );
+                    self.set_phase(Phase::Stopping {
+                        since: now,
+                        then: AfterStop::Off,
+                    });
+                }
+            }
         }
-    }
-
-    /// The first end condition that holds while driving.
-    fn check_end(&self, now: Duration) -> Option<EpisodeEnd> {
-        if let Some((s, _)) = self.telemetry.state
-            && !s.engaged
-        {
-            return Some(EpisodeEnd::Disengaged(s.reason.disengage_reason()));
-        }
-        let stale =
-            |t: Option<Duration>, limit: Duration| t.is_none_or(|t| now.saturating_sub(t) >= limit);
-        if stale(self.action.map(|a| a.1), self.set.policy_timeout) {
-            return Some(EpisodeEnd::Watchdog(WatchdogReason::PolicyStale));
-        }
-        let tel = &self.telemetry;
-        if [
-            tel.state.map(|s| s.1),
-            tel.wheels.map(|s| s.1),
-            tel.steer.map(|s| s.1),
-        ]
-        .into_iter()
-        .any(|t| stale(t, self.set.telemetry_timeout))
-        {
-            return Some(EpisodeEnd::Watchdog(WatchdogReason::TelemetryStale));
-        }
-        if stale(
-            self.camera.latest().map(|f| f.time),
-            self.set.camera_timeout,
-        ) {
-            return Some(EpisodeEnd::Watchdog(WatchdogReason::CameraStale));
-        }
-        if self.ctl.over_speed_limit(self.speed_kmh()) {
-            return Some(EpisodeEnd::SpeedLimit);
-        }
-        let ep = self.episode.as_ref()?;
-        if self.odometer_m >= f64::from(ep.route_m) {
-            return Some(EpisodeEnd::RouteComplete);
-        }
-        if now.saturating_sub(ep.start) >= ep.time_limit {
-            return Some(EpisodeEnd::TimeLimit);
-        }
-        None
     }
 
     /// Send this tick's commands: steering, pedals and heartbeat.
@@ -424,6 +463,11 @@ impl Controller {
         let (steer_deg, throttle, brake, hb) = match (self.phase, self.action) {
             (Phase::Driving, Some((a, _))) => {
                 let (thr, brk) = self.speed.tick(a.speed_setpoint_kmh, self.speed_kmh(), dt);
+                if self.speed_kmh() >= MOVING_KMH {
+                    self.throttle_without_motion = 0.0;
+                } else {
+                    self.throttle_without_motion += thr * dt;
+                }
                 self.hold_steer_deg = -a.steering * self.set.max_steer_angle_deg;
                 (
                     self.hold_steer_deg,
@@ -553,6 +597,25 @@ impl Controller {
         }
     }
 
+    /// Start one policy step with `action`, deciding on the phase and acting in one call
+    /// (so that an episode ending between a phase check and the action cannot turn into a
+    /// refusal): the action applied and the episode tick the step ends at (the next multiple
+    /// of `ticks_per_step`), or the end to report, or the phase that refuses a step.
+    pub fn begin_step(&mut self, now: Duration, action: Action, ticks_per_step: u64) -> Begin {
+        match self.phase {
+            Phase::Engaged | Phase::Driving => match self.act(now, action) {
+                Some(applied) => Begin::Acted {
+                    applied,
+                    target: (self.episode_ticks() / ticks_per_step.max(1) + 1)
+                        * ticks_per_step.max(1),
+                },
+                None => Begin::NotReady(self.phase),
+            },
+            Phase::Ended(end) => Begin::Ended(end),
+            phase => Begin::NotReady(phase),
+        }
+    }
+
     /// The current phase.
     pub fn phase(&self) -> Phase {
         self.phase
@@ -650,15 +713,25 @@ impl Controller {
         self.link_error.as_deref()
     }
 
-    /// The link for the console.
-    pub fn link_status(&self) -> LinkStatus {
-        let (rx, tx) = match (self.rates.front(), self.rates.back()) {
+    /// Frames received and sent per second, over the last second.
+    pub fn rates(&self) -> (f32, f32) {
+        match (self.rates.front(), self.rates.back()) {
             (Some(a), Some(b)) if b.0 > a.0 => {
                 let dt = (b.0 - a.0).as_secs_f32();
                 ((b.1 - a.1) as f32 / dt, (b.2 - a.2) as f32 / dt)
             }
             _ => (0.0, 0.0),
-        };
+        }
+    }
+
+    /// The link fault the transport reports, if any.
+    pub fn link_fault(&self) -> Option<super::transport::LinkFault> {
+        self.link_fault
+    }
+
+    /// The link for the console.
+    pub fn link_status(&self) -> LinkStatus {
+        let (rx, tx) = self.rates();
         LinkStatus {
             interface: self.interface.clone(),
             rx_frames_per_s: rx,
@@ -679,6 +752,10 @@ fn stop_reason(end: EpisodeEnd) -> StopReason {
         EpisodeEnd::Watchdog(WatchdogReason::PolicyStale) => StopReason::PolicyStale,
         EpisodeEnd::Watchdog(WatchdogReason::TelemetryStale) => StopReason::TelemetryStale,
         EpisodeEnd::Watchdog(WatchdogReason::CameraStale) => StopReason::CameraStale,
+        EpisodeEnd::Watchdog(WatchdogReason::WheelSpeedImplausible) => {
+            StopReason::SensorImplausible
+        }
+        EpisodeEnd::Watchdog(WatchdogReason::LinkFault) => StopReason::LinkFault,
         EpisodeEnd::InvalidAction => StopReason::InvalidAction,
         _ => StopReason::EpisodeEnd,
     }

@@ -14,14 +14,18 @@ pub mod bench;
 pub mod candump;
 pub mod controller;
 pub mod ecu;
+pub mod faults;
 pub mod frame;
 pub mod protocol;
+pub mod realtime;
+pub mod soak;
 pub mod transport;
 mod vehicle;
 
 pub use frame::CanFrame;
 pub use protocol::{DecodeErrorKind, DecodeStats, Decoder, Message};
-pub use transport::{BusEnd, Logged, SimBus, SocketCan, Transport};
+pub use faults::LinkFaults;
+pub use transport::{BusEnd, LinkFault, Logged, SimBus, SocketCan, Transport};
 pub use vehicle::{CanVehicle, SimRig};
 
 use serde::{Deserialize, Serialize};
@@ -65,6 +69,10 @@ pub struct CanConfig {
     pub reset_timeout_s: f32,
     /// How long `stop()` brakes before it leaves automation anyway, seconds.
     pub stop_timeout_s: f32,
+    /// After an episode ends, how long the car stays engaged and braking while the agent
+    /// has not asked for the next reset or a stop (it optimises, or it hangs), milliseconds;
+    /// then l2d brings it to rest and out of automation itself.
+    pub ended_timeout_ms: u32,
 }
 
 impl Default for CanConfig {
@@ -82,6 +90,7 @@ impl Default for CanConfig {
             connect_timeout_s: 2.0,
             reset_timeout_s: 900.0,
             stop_timeout_s: 10.0,
+            ended_timeout_ms: 1000,
         }
     }
 }

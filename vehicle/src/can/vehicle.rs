@@ -4,15 +4,14 @@
 //! controller, watchdog and frames, deterministic and as fast as the CPU allows.
 
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Condvar, Mutex, MutexGuard};
-use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::sync::Arc;
+use std::time::Duration;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 
-use super::controller::{Controller, ControllerSettings, Phase};
+use super::controller::{Begin, Controller, ControllerSettings, Phase};
 use super::ecu::SimEcu;
+use super::realtime::{Priority, RealTime, Request, TickStats, View};
 use super::transport::{BusEnd, Logged, SimBus, SocketCan, Transport};
 use super::{CanConfig, SIM_INTERFACE};
 use crate::camera::{self, CameraConfig, FrameSource};
@@ -20,7 +19,8 @@ use crate::clock::{Clock, RealClock, SimClock};
 use crate::control::ControlConfig;
 use crate::sim::SimConfig;
 use crate::{
-    Action, EpisodeKind, GroundTruth, LinkStatus, Observation, Step, Vehicle, VehicleStatus,
+    Action, EpisodeEnd, EpisodeKind, GroundTruth, LinkStatus, Observation, Step, Vehicle,
+    VehicleStatus,
 };
 
 /// How long leaving automation may take, beyond the stop's braking.
@@ -39,6 +39,7 @@ pub struct SimRig {
     clock: Arc<SimClock>,
     ctl: Controller,
     bus: Logged<BusEnd>,
+    l2d_bus: BusEnd,
     car_end: BusEnd,
     ecu: SimEcu,
     dt: Duration,
@@ -64,7 +65,7 @@ impl SimRig {
         run_seed: u64,
     ) -> Result<SimRig> {
         let clock = Arc::new(SimClock::starting_now());
-        let (l2d_end, car_end) = SimBus::pair(SIM_INTERFACE);
+        let (l2d_end, car_end) = SimBus::pair_with_clock(SIM_INTERFACE, Some(clock.clone() as crate::clock::SharedClock));
         let ecu = SimEcu::new(
             sim,
             cam,
@@ -76,11 +77,13 @@ impl SimRig {
         set.max_steer_angle_deg = ecu.max_steer_angle_deg();
         let camera: Arc<dyn FrameSource> = ecu.camera();
         let controller = Controller::new(SIM_INTERFACE, set, ctl, camera, true);
+        let l2d_bus = l2d_end.clone();
         let bus = Logged::new(l2d_end, can.log.as_deref().map(Path::new), clock.clone())?;
         Ok(SimRig {
             clock,
             ctl: controller,
             bus,
+            l2d_bus,
             car_end,
             ecu,
             dt: tick_of(ctl),
@@ -131,6 +134,22 @@ impl SimRig {
         self.car_end.clone()
     }
 
+    /// l2d's end of the bus: muting it (or setting its [`super::LinkFaults`]) cuts or
+    /// damages l2d's commands and heartbeat on their way to the car.
+    pub fn l2d_bus(&self) -> BusEnd {
+        self.l2d_bus.clone()
+    }
+
+    /// A stalled controller: `d` of simulated time in which the ECU ticks and the car
+    /// sends, and l2d's controller neither receives nor commands; its queue fills.
+    pub fn stall(&mut self, d: Duration) {
+        let end = self.now() + d;
+        while self.now() < end {
+            self.clock.advance(self.dt);
+            self.ecu.tick(self.dt, &mut self.car_end);
+        }
+    }
+
     /// Run `d` of simulated time without a new action (a stalled policy, a pause).
     pub fn run_for(&mut self, d: Duration) {
         let end = self.now() + d;
@@ -150,94 +169,6 @@ impl SimRig {
     }
 }
 
-/// The controller shared with its real-time thread.
-struct Shared {
-    ctl: Mutex<Controller>,
-    ticked: Condvar,
-}
-
-/// The controller on its own thread, ticked at the controller rate in real time.
-struct RealTime {
-    shared: Arc<Shared>,
-    clock: Arc<RealClock>,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
-}
-
-impl RealTime {
-    fn spawn(
-        ctl: Controller,
-        mut bus: Logged<Box<dyn Transport>>,
-        clock: Arc<RealClock>,
-        tick: Duration,
-    ) -> Result<RealTime> {
-        let shared = Arc::new(Shared {
-            ctl: Mutex::new(ctl),
-            ticked: Condvar::new(),
-        });
-        let stop = Arc::new(AtomicBool::new(false));
-        let thread = {
-            let (shared, stop, clock) = (shared.clone(), stop.clone(), clock.clone());
-            std::thread::Builder::new()
-                .name("can-controller".into())
-                .spawn(move || {
-                    let mut next = clock.now();
-                    let mut last_flush = next;
-                    let mut overruns = 0u64;
-                    while !stop.load(Ordering::SeqCst) {
-                        {
-                            let mut c = shared.ctl.lock().expect("controller lock");
-                            c.tick(clock.now(), &mut bus);
-                        }
-                        shared.ticked.notify_all();
-                        let now = clock.now();
-                        if now.saturating_sub(last_flush) >= Duration::from_secs(1) {
-                            bus.flush();
-                            last_flush = now;
-                        }
-                        next += tick;
-                        if next > now {
-                            std::thread::sleep(next - now);
-                        } else if now - next > 5 * tick {
-                            overruns += 1;
-                            if overruns.is_power_of_two() {
-                                tracing::warn!(
-                                    "CAN controller thread fell {:.0} ms behind ({overruns} times)",
-                                    (now - next).as_secs_f32() * 1e3
-                                );
-                            }
-                            next = now;
-                        }
-                    }
-                    bus.flush();
-                })
-                .context("cannot start the CAN controller thread")?
-        };
-        Ok(RealTime {
-            shared,
-            clock,
-            stop,
-            thread: Some(thread),
-        })
-    }
-
-    fn lock(&self) -> Result<MutexGuard<'_, Controller>> {
-        self.shared
-            .ctl
-            .lock()
-            .map_err(|_| anyhow::anyhow!("the CAN controller thread panicked"))
-    }
-}
-
-impl Drop for RealTime {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            t.join().ok();
-        }
-    }
-}
-
 /// Where the controller runs.
 enum Link {
     Sim(Box<SimRig>),
@@ -245,38 +176,47 @@ enum Link {
 }
 
 impl Link {
-    fn with<R>(&mut self, f: impl FnOnce(&mut Controller, Duration) -> R) -> Result<R> {
+    /// What the controller shows now.
+    fn view(&self) -> Result<View> {
         match self {
-            Link::Sim(r) => {
-                let now = r.now();
-                Ok(f(&mut r.ctl, now))
-            }
-            Link::Real(rt) => {
-                let now = rt.clock.now();
-                let mut g = rt.lock()?;
-                Ok(f(&mut g, now))
-            }
+            Link::Sim(r) => Ok(View::of(&r.ctl)),
+            Link::Real(rt) => rt.view(),
         }
     }
 
-    fn peek<R>(&self, f: impl FnOnce(&Controller) -> R) -> Option<R> {
+    /// Hand the controller a request; the view after it was handled (with the reply of a
+    /// step).
+    fn request(&mut self, req: Request) -> Result<View> {
         match self {
-            Link::Sim(r) => Some(f(&r.ctl)),
-            Link::Real(rt) => rt.lock().ok().map(|g| f(&g)),
+            Link::Sim(r) => {
+                let now = r.now();
+                let mut reply = None;
+                match req {
+                    Request::Reset {
+                        route_m,
+                        time_limit,
+                    } => r.ctl.request_reset(now, route_m, time_limit),
+                    Request::Stop => r.ctl.request_stop(now),
+                    Request::Step {
+                        action,
+                        ticks_per_step,
+                    } => reply = Some(r.ctl.begin_step(now, action, ticks_per_step)),
+                }
+                let mut v = View::of(&r.ctl);
+                v.reply = reply;
+                Ok(v)
+            }
+            Link::Real(rt) => rt.submit(req),
         }
     }
 
     /// Run the controller until `done` holds (true) or `timeout` of its time passes (false).
-    fn run_until(
-        &mut self,
-        timeout: Duration,
-        mut done: impl FnMut(&Controller) -> bool,
-    ) -> Result<bool> {
+    fn run_until(&mut self, timeout: Duration, mut done: impl FnMut(&View) -> bool) -> Result<bool> {
         match self {
             Link::Sim(r) => {
                 let start = r.now();
                 loop {
-                    if done(&r.ctl) {
+                    if done(&View::of(&r.ctl)) {
                         return Ok(true);
                     }
                     if r.now().saturating_sub(start) >= timeout {
@@ -285,56 +225,19 @@ impl Link {
                     r.tick();
                 }
             }
-            Link::Real(rt) => {
-                let deadline = Instant::now() + timeout;
-                let mut g = rt.lock()?;
-                loop {
-                    if done(&g) {
-                        return Ok(true);
-                    }
-                    if rt.thread.as_ref().is_none_or(|t| t.is_finished()) {
-                        bail!("the CAN controller thread stopped");
-                    }
-                    let left = deadline.saturating_duration_since(Instant::now());
-                    if left.is_zero() {
-                        return Ok(false);
-                    }
-                    g = rt
-                        .shared
-                        .ticked
-                        .wait_timeout(g, left.min(Duration::from_millis(100)))
-                        .map_err(|_| anyhow::anyhow!("the CAN controller thread panicked"))?
-                        .0;
-                }
-            }
+            Link::Real(rt) => rt.run_until(timeout, done),
         }
     }
-}
 
-/// What the car last reported, for error messages.
-fn car_report(c: &Controller) -> String {
-    let (rx, _, _) = c.frame_counts();
-    let refused = c.decoder().stats();
-    let state = match c.telemetry().state {
-        None => "no valid DBW_STATE frame received".to_string(),
-        Some((s, t)) => format!(
-            "the car reports automation {}{}, {} ({:.1} s ago)",
-            if s.engaged { "engaged" } else { "disengaged" },
-            if s.engaged {
-                String::new()
-            } else {
-                format!(" (reason {})", s.reason.dbc_name())
-            },
-            if s.ready { "ready" } else { "not ready" },
-            c.now().saturating_sub(t).as_secs_f32()
-        ),
-    };
-    format!("{state}; {rx} frames received, refused: {refused}")
+    fn report(&self) -> String {
+        self.view().map(|v| v.car_report()).unwrap_or_default()
+    }
 }
 
 /// The drive-by-wire car: see the module documentation.
 pub struct CanVehicle {
     link: Link,
+    camera: Arc<dyn FrameSource>,
     can: CanConfig,
     sim: Option<SimConfig>,
     width: usize,
@@ -390,8 +293,10 @@ impl CanVehicle {
             );
         }
         let rig = SimRig::new(can, ctl, cam, sim, run_seed)?;
+        let camera: Arc<dyn FrameSource> = rig.ecu.camera();
         Ok(CanVehicle {
             link: Link::Sim(Box::new(rig)),
+            camera,
             can: can.clone(),
             sim: Some(sim.clone()),
             width: cam.width,
@@ -413,7 +318,7 @@ impl CanVehicle {
             .device
             .map(|_| camera::open(cam, clock.clone()))
             .transpose()?;
-        let transport = SocketCan::open(&can.interface)?;
+        let transport = SocketCan::open(&can.interface)?.with_clock(clock.clone());
         let camera = match camera {
             Some(c) => c,
             None => camera::open(cam, clock.clone())?,
@@ -432,11 +337,19 @@ impl CanVehicle {
         clock: Arc<RealClock>,
     ) -> Result<CanVehicle> {
         let iface = transport.interface().to_string();
-        let bus = Logged::new(transport, can.log.as_deref().map(Path::new), clock.clone())?;
-        let controller = Controller::new(&iface, ControllerSettings::new(can), ctl, camera, false);
+        let bus =
+            Logged::new_realtime(transport, can.log.as_deref().map(Path::new), clock.clone())?;
+        let controller = Controller::new(
+            &iface,
+            ControllerSettings::new(can),
+            ctl,
+            camera.clone(),
+            false,
+        );
         let rt = RealTime::spawn(controller, bus, clock, tick_of(ctl))?;
         let mut v = CanVehicle {
             link: Link::Real(rt),
+            camera,
             can: can.clone(),
             sim: None,
             width: cam.width,
@@ -448,8 +361,8 @@ impl CanVehicle {
             end_reported: false,
         };
         let wait = Duration::from_secs_f32(can.connect_timeout_s.max(0.0));
-        if !v.link.run_until(wait, |c| c.telemetry().state.is_some())? {
-            let report = v.link.peek(car_report).unwrap_or_default();
+        if !v.link.run_until(wait, |c| c.telemetry.state.is_some())? {
+            let report = v.link.report();
             bail!(
                 "CAN interface {iface}: no valid DBW_STATE (0x090) frame from the drive-by-wire \
                  ECU within {:.1} s ({report}); check that the ECU is powered and on this bus, \
@@ -467,6 +380,15 @@ impl CanVehicle {
         match &mut self.link {
             Link::Sim(r) => Some(r),
             Link::Real(_) => None,
+        }
+    }
+
+    /// The real-time controller thread's timing (periods, lateness, deadline misses) and the
+    /// scheduling it got; `None` for the lock-step `sim` car.
+    pub fn tick_stats(&self) -> Option<(&TickStats, Option<Priority>)> {
+        match &self.link {
+            Link::Sim(_) => None,
+            Link::Real(rt) => Some((rt.stats(), rt.priority())),
         }
     }
 
@@ -490,6 +412,11 @@ impl CanVehicle {
         &self.can.interface
     }
 
+    /// How long a stop may take: the brakes' timeout and leaving automation.
+    fn stop_wait(&self) -> Duration {
+        Duration::from_secs_f32(self.can.stop_timeout_s.max(0.0)) + LEAVE_WAIT
+    }
+
     fn truth(&self) -> Option<GroundTruth> {
         match &self.link {
             Link::Sim(r) => r.ecu().world().map(|w| w.truth()),
@@ -498,33 +425,46 @@ impl CanVehicle {
     }
 
     fn check_link(&mut self) -> Result<()> {
-        if let Some(e) = self
-            .link
-            .peek(|c| c.link_error().map(str::to_owned))
-            .flatten()
-        {
+        if let Some(e) = self.link.view()?.link_error {
             bail!("{e}");
         }
         Ok(())
+    }
+
+    /// The step that reports an end which came between steps.
+    fn ended_step(&mut self, end: EpisodeEnd, v: &View) -> Step {
+        self.end_reported = true;
+        Step {
+            obs: v.observation(self.width, self.height),
+            reward_m: (v.odometer_m - self.last_odo) as f32,
+            end: Some(end),
+            applied: Action {
+                steering: v.steering_command,
+                speed_setpoint_kmh: 0.0,
+            },
+            truth: self.truth(),
+        }
     }
 }
 
 impl Vehicle for CanVehicle {
     fn wait_for_reset(&mut self, kind: EpisodeKind) -> Result<Observation> {
         self.check_link()?;
-        let (route_m, limit) = self.episode_limits(kind);
-        self.link
-            .with(|c, now| c.request_reset(now, route_m, limit))?;
+        let (route_m, time_limit) = self.episode_limits(kind);
+        self.link.request(Request::Reset {
+            route_m,
+            time_limit,
+        })?;
         let stop_wait = Duration::from_secs_f32(self.can.stop_timeout_s.max(0.0)) + LEAVE_WAIT;
         if !self.link.run_until(stop_wait, |c| {
-            matches!(c.phase(), Phase::AwaitPlacement | Phase::AwaitEngage { .. })
+            matches!(c.phase, Phase::AwaitPlacement | Phase::AwaitEngage { .. })
         })? {
-            let report = self.link.peek(car_report).unwrap_or_default();
             bail!(
                 "{}: the car did not come to rest and leave automation for the reset within \
-                 {:.0} s ({report})",
+                 {:.0} s ({})",
                 self.interface(),
-                stop_wait.as_secs_f32()
+                stop_wait.as_secs_f32(),
+                self.link.report()
             );
         }
         if let Link::Sim(r) = &mut self.link {
@@ -539,81 +479,59 @@ impl Vehicle for CanVehicle {
         let wait = Duration::from_secs_f32(self.can.reset_timeout_s.max(0.0));
         let engaged = self
             .link
-            .run_until(wait, |c| !matches!(c.phase(), Phase::AwaitEngage { .. }))?;
-        if !engaged || self.link.with(|c, _| c.phase())? != Phase::Engaged {
-            let report = self.link.peek(car_report).unwrap_or_default();
+            .run_until(wait, |c| !matches!(c.phase, Phase::AwaitEngage { .. }))?;
+        if !engaged || self.link.view()?.phase != Phase::Engaged {
             bail!(
                 "{}: waited {:.0} s for the car to report automation engaged (DBW_STATE 0x090 \
-                 Engaged=1 while l2d's heartbeat says READY): {report}. The safety driver resets \
+                 Engaged=1 while l2d's heartbeat says READY): {}. The safety driver resets \
                  the car and engages the automation.",
                 self.interface(),
-                wait.as_secs_f32()
+                wait.as_secs_f32(),
+                self.link.report()
             );
         }
         let camera_timeout = Duration::from_millis(u64::from(self.can.camera_timeout_ms));
-        let fresh = |c: &Controller| {
-            c.frame()
-                .is_some_and(|f| c.now().saturating_sub(f.time) < camera_timeout)
+        let fresh = |c: &View| {
+            c.frame
+                .as_ref()
+                .is_some_and(|f| c.now.saturating_sub(f.time) < camera_timeout)
         };
         if !self.link.run_until(Duration::from_secs(2), fresh)? {
-            let cam = self
-                .link
-                .peek(|c| c.camera().describe())
-                .unwrap_or_default();
             bail!(
-                "{}: no fresh frame from {cam} (none younger than {} ms)",
+                "{}: no fresh frame from {} (none younger than {} ms)",
                 self.interface(),
+                self.camera.describe(),
                 camera_timeout.as_millis()
             );
         }
         self.check_link()?;
         self.last_odo = 0.0;
         self.end_reported = false;
-        let (w, h) = (self.width, self.height);
-        self.link.with(|c, _| c.observation(w, h))
+        Ok(self.link.view()?.observation(self.width, self.height))
     }
 
     fn step(&mut self, action: Action) -> Result<Step> {
         self.check_link()?;
-        let phase = self.link.with(|c, _| c.phase())?;
-        match phase {
-            Phase::Engaged | Phase::Driving => {}
-            Phase::Ended(end) if !self.end_reported => {
-                // The episode ended between steps (a stalled policy, a takeover): report it.
-                self.end_reported = true;
-                let truth = self.truth();
-                let (w, h, odo0) = (self.width, self.height, self.last_odo);
-                return self.link.with(|c, _| Step {
-                    obs: c.observation(w, h),
-                    reward_m: (c.odometer_m() - odo0) as f32,
-                    end: Some(end),
-                    applied: Action {
-                        steering: c.steering_command(),
-                        speed_setpoint_kmh: 0.0,
-                    },
-                    truth,
-                });
-            }
-            Phase::Ended(end) => bail!(
+        // The phase check and the action are one request, so an episode that ends just
+        // before it is reported, not refused.
+        let v = self.link.request(Request::Step {
+            action,
+            ticks_per_step: self.ticks_per_step,
+        })?;
+        let (applied, target) = match v.reply {
+            Some(Begin::Acted { applied, target }) => (applied, target),
+            Some(Begin::Ended(end)) if !self.end_reported => return Ok(self.ended_step(end, &v)),
+            Some(Begin::Ended(end)) => bail!(
                 "{}: the episode has ended ({}); call wait_for_reset first",
                 self.interface(),
                 end.label()
             ),
             _ => bail!("{}: step before wait_for_reset", self.interface()),
-        }
-        let tps = self.ticks_per_step;
-        let odo0 = self.last_odo;
-        let (applied, target) = self.link.with(|c, now| {
-            let applied = c.act(now, action);
-            (applied, (c.episode_ticks() / tps + 1) * tps)
-        })?;
-        let Some(applied) = applied else {
-            bail!("{}: the car is not engaged", self.interface());
         };
         let wait = 4 * self.policy_step;
         if !self
             .link
-            .run_until(wait, |c| c.end().is_some() || c.episode_ticks() >= target)?
+            .run_until(wait, |c| c.end().is_some() || c.episode_ticks >= target)?
         {
             bail!(
                 "{}: the controller did not complete a policy step within {} ms",
@@ -622,52 +540,53 @@ impl Vehicle for CanVehicle {
             );
         }
         self.check_link()?;
-        let truth = self.truth();
-        let (w, h) = (self.width, self.height);
-        let (step, odo) = self.link.with(|c, _| {
-            let step = Step {
-                obs: c.observation(w, h),
-                reward_m: (c.odometer_m() - odo0) as f32,
-                end: c.end(),
-                applied,
-                truth,
-            };
-            (step, c.odometer_m())
-        })?;
-        self.last_odo = odo;
+        let v = self.link.view()?;
+        let step = Step {
+            obs: v.observation(self.width, self.height),
+            reward_m: (v.odometer_m - self.last_odo) as f32,
+            end: v.end(),
+            applied,
+            truth: self.truth(),
+        };
+        self.last_odo = v.odometer_m;
         self.end_reported = step.end.is_some();
         Ok(step)
     }
 
     fn stop(&mut self) -> Result<()> {
-        self.link.with(|c, now| c.request_stop(now))?;
-        let wait = Duration::from_secs_f32(self.can.stop_timeout_s.max(0.0)) + LEAVE_WAIT;
-        let done = self.link.run_until(wait, |c| c.phase() == Phase::Off)?;
+        self.link.request(Request::Stop)?;
+        let done = self.link.run_until(self.stop_wait(), |c| c.phase == Phase::Off)?;
         if let Link::Sim(r) = &mut self.link {
             r.flush();
         }
         if !done {
-            let report = self.link.peek(car_report).unwrap_or_default();
             bail!(
-                "{}: the car did not leave automation within {:.0} s of l2d's stop ({report})",
+                "{}: the car did not leave automation within {:.0} s of l2d's stop ({})",
                 self.interface(),
-                wait.as_secs_f32()
+                self.stop_wait().as_secs_f32(),
+                self.link.report()
             );
         }
         Ok(())
     }
 
     fn status(&self) -> VehicleStatus {
+        let link = match self.link.view() {
+            Ok(v) => LinkStatus {
+                interface: self.can.interface.clone(),
+                rx_frames_per_s: v.rates.0,
+                tx_frames_per_s: v.rates.1,
+                decode_errors: v.stats.total(),
+                engaged: v.telemetry.state.is_some_and(|(s, _)| s.engaged),
+            },
+            Err(_) => LinkStatus {
+                interface: self.can.interface.clone(),
+                ..Default::default()
+            },
+        };
         VehicleStatus {
             description: self.description.clone(),
-            link: Some(
-                self.link
-                    .peek(|c| c.link_status())
-                    .unwrap_or_else(|| LinkStatus {
-                        interface: self.can.interface.clone(),
-                        ..Default::default()
-                    }),
-            ),
+            link: Some(link),
         }
     }
 }
@@ -675,11 +594,13 @@ impl Vehicle for CanVehicle {
 impl Drop for CanVehicle {
     fn drop(&mut self) {
         if let Link::Real(_) = &self.link {
-            // Leave automation before the controller thread ends; the ECU's own command
-            // timeout is the fallback.
-            if self.link.with(|c, now| c.request_stop(now)).is_ok() {
+            // Bring the car to rest and out of automation before the controller thread
+            // ends, however long the brakes take (as `stop`); the ECU's own command timeout
+            // is the fallback if this fails.
+            let wait = self.stop_wait();
+            if self.link.request(Request::Stop).is_ok() {
                 self.link
-                    .run_until(Duration::from_millis(500), |c| c.phase() == Phase::Off)
+                    .run_until(wait, |c| c.phase == Phase::Off)
                     .ok();
             }
         }
