@@ -297,11 +297,14 @@ fn a_car_left_waiting_after_the_route_end_leaves_automation() {
     v.wait_for_reset(EpisodeKind::Test { start_m: 240.0 })
         .unwrap();
     let mut end = None;
+    let mut action = go(8.0);
     for _ in 0..200 {
-        end = v.step(go(8.0)).unwrap().end;
+        let s = v.step(action).unwrap();
+        end = s.end;
         if end.is_some() {
             break;
         }
+        action = l2d_vehicle::sim::bench::lane_follower(&s.truth.unwrap(), 8.0);
     }
     assert_eq!(end, Some(EpisodeEnd::RouteComplete));
     let rig = v.rig().unwrap();

@@ -197,6 +197,8 @@ fn the_value_tables_are_the_codecs_enumerations() {
         StopReason::TelemetryStale,
         StopReason::CameraStale,
         StopReason::InvalidAction,
+        StopReason::SensorImplausible,
+        StopReason::LinkFault,
     ]
     .iter()
     .map(|s| (*s as i64, s.dbc_name().to_string()))
@@ -270,6 +272,8 @@ fn message_of(id: u16, v: &[f64]) -> Message {
                 StopReason::TelemetryStale,
                 StopReason::CameraStale,
                 StopReason::InvalidAction,
+                StopReason::SensorImplausible,
+                StopReason::LinkFault,
             ][e(v[1]) as usize],
         }),
         ids::WHEEL_SPEED => Message::WheelSpeed(WheelSpeed {

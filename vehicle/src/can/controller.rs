@@ -174,7 +174,9 @@ pub struct Controller {
     last_command: Option<Duration>,
     ticks: u64,
     now: Duration,
-    ended_at: Option<Duration>,
+    /// How and when the current episode ended; kept until the next reset or stop, also
+    /// after the hold that follows the end has passed.
+    episode_end: Option<(EpisodeEnd, Duration)>,
     rx_frames: u64,
     tx_frames: u64,
     tx_errors: u64,
@@ -236,7 +238,7 @@ impl Controller {
             last_command: None,
             ticks: 0,
             now: Duration::ZERO,
-            ended_at: None,
+            episode_end: None,
             rx_frames: 0,
             tx_frames: 0,
             tx_errors: 0,
@@ -358,8 +360,8 @@ impl Controller {
     fn set_phase(&mut self, phase: Phase) {
         if phase != self.phase {
             tracing::debug!("{}: {:?} -> {phase:?}", self.interface, self.phase);
-            if matches!(phase, Phase::Ended(_)) {
-                self.ended_at = Some(self.now);
+            if let Phase::Ended(e) = phase {
+                self.episode_end = Some((e, self.now));
             }
         }
         self.phase = phase;
@@ -432,7 +434,7 @@ impl Controller {
                 // The agent has not reset or stopped the car in time (it optimises, or it
                 // hangs): bring the car to rest and out of automation.
                 if self
-                    .ended_at
+                    .ended_at()
                     .is_some_and(|t| now.saturating_sub(t) >= self.set.ended_timeout)
                 {
                     tracing::warn!(
@@ -536,6 +538,7 @@ impl Controller {
     pub fn request_reset(&mut self, now: Duration, route_m: f32, time_limit: Duration) {
         self.pending = (route_m, time_limit);
         self.episode = None;
+        self.episode_end = None;
         self.set_phase(Phase::Stopping {
             since: now,
             then: AfterStop::Reset,
@@ -545,6 +548,7 @@ impl Controller {
     /// Bring the car to rest and out of automation.
     pub fn request_stop(&mut self, now: Duration) {
         self.episode = None;
+        self.episode_end = None;
         if !matches!(self.phase, Phase::Off) {
             self.set_phase(Phase::Stopping {
                 since: now,
@@ -611,8 +615,11 @@ impl Controller {
                 },
                 None => Begin::NotReady(self.phase),
             },
-            Phase::Ended(end) => Begin::Ended(end),
-            phase => Begin::NotReady(phase),
+            // Ended, or past the hold after the end: the end is still to report.
+            phase => match self.end() {
+                Some(end) => Begin::Ended(end),
+                None => Begin::NotReady(phase),
+            },
         }
     }
 
@@ -621,17 +628,14 @@ impl Controller {
         self.phase
     }
 
-    /// How the episode ended, once it has.
+    /// How the episode ended, once it has (until the next reset or stop request).
     pub fn end(&self) -> Option<EpisodeEnd> {
-        match self.phase {
-            Phase::Ended(e) => Some(e),
-            _ => None,
-        }
+        self.episode_end.map(|e| e.0)
     }
 
     /// When the episode ended (the time of the tick that ended it).
     pub fn ended_at(&self) -> Option<Duration> {
-        self.end().and(self.ended_at)
+        self.episode_end.map(|e| e.1)
     }
 
     /// When the latest action arrived.

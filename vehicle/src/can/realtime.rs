@@ -41,7 +41,7 @@ pub(crate) enum Request {
 pub(crate) struct View {
     pub now: Duration,
     pub phase: Phase,
-    pub ended_at: Option<Duration>,
+    pub end: Option<EpisodeEnd>,
     pub episode_ticks: u64,
     pub odometer_m: f64,
     pub speed_kmh: f32,
@@ -63,7 +63,7 @@ impl View {
         View {
             now: c.now(),
             phase: c.phase(),
-            ended_at: c.ended_at(),
+            end: c.end(),
             episode_ticks: c.episode_ticks(),
             odometer_m: c.odometer_m(),
             speed_kmh: c.speed_kmh(),
@@ -82,10 +82,7 @@ impl View {
 
     /// How the episode ended, once it has.
     pub(crate) fn end(&self) -> Option<EpisodeEnd> {
-        match self.phase {
-            Phase::Ended(e) => Some(e),
-            _ => None,
-        }
+        self.end
     }
 
     /// The observation: the newest frame (black before the first), speed and steering.
@@ -247,7 +244,6 @@ struct Shared {
 /// The controller on its own thread, ticked at the controller rate in real time.
 pub(crate) struct RealTime {
     shared: Arc<Shared>,
-    pub(crate) clock: Arc<RealClock>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
@@ -343,7 +339,6 @@ impl RealTime {
         };
         Ok(RealTime {
             shared,
-            clock,
             stop,
             thread: Some(thread),
         })
@@ -423,11 +418,6 @@ impl RealTime {
     /// The scheduling the thread got, once it has started.
     pub(crate) fn priority(&self) -> Option<Priority> {
         self.shared.priority.lock().ok().and_then(|p| p.clone())
-    }
-
-    /// The time now.
-    pub(crate) fn now(&self) -> Duration {
-        self.clock.now()
     }
 }
 

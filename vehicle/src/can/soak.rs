@@ -372,10 +372,9 @@ fn inject(rig: &mut SimRig, fault: Fault, rng: &mut Pcg64Mcg) -> Outcome {
     let mut reference = t0;
     let car = rig.car_bus();
     let l2d = rig.l2d_bus();
-    let link = |f: LinkFaults| f;
     let mut clear_at: Option<Duration> = None;
     let mut acting = true;
-    let mut action = |rig: &SimRig| {
+    let action = |rig: &SimRig| {
         let truth = rig.ecu().world().map(|w| w.truth()).unwrap_or_default();
         lane_follower(&truth, 8.0)
     };
@@ -386,10 +385,10 @@ fn inject(rig: &mut SimRig, fault: Fault, rng: &mut Pcg64Mcg) -> Outcome {
             reference = rig.controller().action_time().unwrap_or(t0);
         }
         Fault::CarSilent => car.set_muted(true),
-        Fault::EcuStateSilent => car.set_faults(link(LinkFaults {
+        Fault::EcuStateSilent => car.set_faults(LinkFaults {
             drop_ids: vec![ids::DBW_STATE],
             ..Default::default()
-        })),
+        }),
         Fault::LossBurst => car.set_faults(LinkFaults {
             lose_next: 5,
             ..Default::default()
@@ -474,8 +473,9 @@ fn inject(rig: &mut SimRig, fault: Fault, rng: &mut Pcg64Mcg) -> Outcome {
     let step = rig.controller().episode_ticks();
     let tps = 10;
     // The policy's next action at the next step boundary (now, for the action faults).
-    let mut next_act = if first.is_some() {
-        0
+    // The policy's next action is due at the step boundary the rig stands at (now).
+    let mut next_act = if step % tps == 0 {
+        step
     } else {
         (step / tps + 1) * tps
     };

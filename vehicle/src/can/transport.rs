@@ -354,18 +354,21 @@ impl SocketCan {
 
 /// The link fault an error frame reports, and whether it clears one (a restart).
 pub fn link_fault_of(err: &socketcan::CanError) -> (Option<LinkFault>, bool) {
-    use socketcan::errors::{ControllerProblem, ErrorCause};
+    use socketcan::errors::{ControllerProblems, ErrorCause};
     let (mut fault, mut restarted) = (None, false);
     for c in err.causes() {
         match c {
             ErrorCause::BusOff => fault = Some(LinkFault::BusOff),
             ErrorCause::NoAck if fault.is_none() => fault = Some(LinkFault::NoAck),
             ErrorCause::Controller(p)
-                if fault.is_none()
-                    && (p.contains(ControllerProblem::RECEIVE_ERROR_PASSIVE)
-                        || p.contains(ControllerProblem::TRANSMIT_ERROR_PASSIVE)) =>
+                if p.contains(ControllerProblems::RX_PASSIVE)
+                    || p.contains(ControllerProblems::TX_PASSIVE) =>
             {
-                fault = Some(LinkFault::ErrorPassive)
+                fault = fault.or(Some(LinkFault::ErrorPassive))
+            }
+            // Back to error active, or restarted after a bus off: the fault is over.
+            ErrorCause::Controller(p) if p.contains(ControllerProblems::ACTIVE) => {
+                restarted = true
             }
             ErrorCause::Restarted => restarted = true,
             _ => {}
@@ -503,7 +506,7 @@ impl LogSink {
                 .name("can-log".into())
                 .spawn(move || {
                     let mut ok = true;
-                    let mut report = |e: anyhow::Error, ok: &mut bool| {
+                    let report = |e: anyhow::Error, ok: &mut bool| {
                         if *ok {
                             tracing::error!("{e:#}; CAN logging stopped");
                             failed.store(true, std::sync::atomic::Ordering::SeqCst);

@@ -3,7 +3,7 @@
 
 use std::fmt;
 
-use super::{COUNTER, FRAME_LEN, MESSAGES, Message, checksum, spec};
+use super::{COUNTER, FRAME_LEN, MESSAGES, Message, Node, checksum, spec};
 use crate::can::frame::CanFrame;
 
 /// The kinds of refused frames.
