@@ -176,3 +176,54 @@ fn a_missing_camera_fails_fast_naming_it() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The soak's CI slice: two simulated minutes (about 30 episodes, every fault at least
+/// once) with a fixed seed, every reaction on time; its JSON table has a row per fault.
+#[test]
+fn the_fault_soak_passes_with_every_fault_on_time() {
+    let dir = tmp("soak");
+    let json = dir.join("soak.json");
+    let o = l2d(&[
+        "soak",
+        "--minutes",
+        "2",
+        "--seed",
+        "7",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(o.status.success(), "{out}\n{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), l2d_vehicle::can::soak::Fault::ALL.len());
+    for r in rows {
+        assert!(r["count"].as_u64().unwrap() >= 1, "{r}");
+        assert_eq!(r["misses"], 0, "{r}");
+        assert!(
+            r["worst_latency_ms"].as_f64().unwrap() <= r["deadline_ms"].as_f64().unwrap(),
+            "{r}"
+        );
+        assert!(out.contains(r["fault"].as_str().unwrap()), "{out}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The soak fails (exit 1, naming the fault) when a reaction does not come: here the
+/// policy watchdog is set beyond the soak's 3 s window.
+#[test]
+fn the_fault_soak_fails_when_a_reaction_is_missing() {
+    let o = l2d(&[
+        "soak",
+        "--minutes",
+        "2",
+        "--seed",
+        "7",
+        "--set",
+        "can.policy_timeout_ms=5000",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("policy_stall"), "{}", stderr(&o));
+    let o = l2d(&["soak", "--minutes", "0"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+}

@@ -1,7 +1,7 @@
 //! The fault-injection soak of `l2d soak`: the lock-step CAN rig (l2d's controller, the
 //! in-process bus, the simulated ECU) drives the simulator's lane follower over new roads
-//! while a seeded generator injects one fault at a time, at a random moment of a random
-//! episode: link faults on either end of the bus ([`super::LinkFaults`]), the car's own
+//! while a seeded generator injects one fault per episode, at a random moment, every fault
+//! once per round in a random order: link faults on either end of the bus ([`super::LinkFaults`]), the car's own
 //! faults ([`super::ecu::EcuFaults`], a stalled or frozen camera), the safety driver's
 //! takeovers, and bad actions from the policy. For each injection it checks the documented
 //! reaction (`vehicle/CAN.md`): the episode's end label, the detection deadline, the brake
@@ -269,6 +269,7 @@ pub fn soak(
         })
         .collect();
     let mut episodes = 0u64;
+    let mut order: Vec<Fault> = Vec::new();
     let start = car.rig().expect("sim").now();
     loop {
         let rig = car.rig().expect("sim");
@@ -278,9 +279,17 @@ pub fn soak(
         clear_faults(rig);
         car.wait_for_reset(EpisodeKind::Train { episode: episodes })?;
         episodes += 1;
-        let fault = Fault::ALL[rng.random_range(0..Fault::ALL.len())];
-        // Drive 1 to 4 s before the fault (episodes that end first simply end).
-        let lead = rng.random_range(10..40);
+        // Every fault once per round, in a seeded random order.
+        if order.is_empty() {
+            order = Fault::ALL.to_vec();
+            for i in (1..order.len()).rev() {
+                order.swap(i, rng.random_range(0..=i));
+            }
+        }
+        let fault = *order.last().expect("refilled");
+        // Drive 0.8 to 3 s before the fault (episodes that end first simply end, and the
+        // fault waits for the next).
+        let lead = rng.random_range(8..30);
         let mut ended = false;
         for _ in 0..lead {
             let rig = car.rig().expect("sim");
@@ -293,6 +302,7 @@ pub fn soak(
         if ended {
             continue;
         }
+        order.pop();
         let i = Fault::ALL.iter().position(|f| *f == fault).expect("listed");
         let out = inject(car.rig().expect("sim"), fault, &mut rng);
         let row = &mut rows[i];
