@@ -31,7 +31,7 @@ pub fn nice_optimiser_pool() -> usize {
 /// Run the controller benchmark for `seconds`; its JSON keys into `v` and a text line.
 pub fn run(seconds: f64, cfg: &Config, v: &mut serde_json::Value) -> anyhow::Result<String> {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let prio = probe_realtime();
+    let prio = probe_realtime(cfg.can.realtime_priority);
     let fallback = match &prio {
         Priority::RealTime(_) => None,
         Priority::Normal(_) => Some(nice_optimiser_pool()),
@@ -42,13 +42,14 @@ pub fn run(seconds: f64, cfg: &Config, v: &mut serde_json::Value) -> anyhow::Res
     let loads: Vec<_> = (0..cores)
         .map(|i| {
             let stop = stop.clone();
+            let normal = fallback.is_some();
             let bc = l2d_agent::bench::LearnerBenchConfig {
                 learner: cfg.learner.clone(),
                 seed: i as u64,
                 ..Default::default()
             };
             std::thread::spawn(move || {
-                if prio_is_normal() {
+                if normal {
                     // SAFETY: as in nice_optimiser_pool, for this thread.
                     unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, OPTIMISER_NICE) };
                 }
@@ -104,8 +105,4 @@ pub fn run(seconds: f64, cfg: &Config, v: &mut serde_json::Value) -> anyhow::Res
         opt_steps,
         busy.map_or(String::new(), |b| format!(", CPU {:.0}% busy", b * 100.0))
     ))
-}
-
-fn prio_is_normal() -> bool {
-    matches!(probe_realtime(), Priority::Normal(_))
 }

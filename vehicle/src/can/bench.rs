@@ -112,13 +112,16 @@ pub fn controller_timing(
     let stop = Arc::new(AtomicBool::new(false));
     let tick = Duration::from_secs_f32(ctl.tick_s());
     let ecu_thread = {
-        let (ecu, stop, clock) = (ecu.clone(), stop.clone(), clock.clone());
+        let (ecu, stop, clock, can) = (ecu.clone(), stop.clone(), clock.clone(), can.clone());
         std::thread::Builder::new()
             .name("sim-ecu".into())
             .spawn(move || {
                 // The simulated car stands for hardware off this computer: it runs at the
                 // controller's priority where the OS allows, so that it is not what fails.
-                super::realtime::set_realtime_priority(40);
+                // One below the controller's, so that the controller preempts it.
+                if can.realtime_priority > 1 {
+                    super::realtime::set_realtime_priority(can.realtime_priority as i32 - 1);
+                }
                 let mut next = clock.now();
                 while !stop.load(Ordering::SeqCst) {
                     ecu.lock().expect("ecu lock").tick(tick, &mut car_end);

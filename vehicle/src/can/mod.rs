@@ -73,6 +73,9 @@ pub struct CanConfig {
     /// has not asked for the next reset or a stop (it optimises, or it hangs), milliseconds;
     /// then l2d brings it to rest and out of automation itself.
     pub ended_timeout_ms: u32,
+    /// The real-time priority (`SCHED_FIFO`, 1..=99) the controller thread of a real car asks
+    /// for; 0: the default scheduler (then the optimisation's threads are niced instead).
+    pub realtime_priority: u32,
 }
 
 impl Default for CanConfig {
@@ -91,6 +94,7 @@ impl Default for CanConfig {
             reset_timeout_s: 900.0,
             stop_timeout_s: 10.0,
             ended_timeout_ms: 1000,
+            realtime_priority: 40,
         }
     }
 }

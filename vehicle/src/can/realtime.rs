@@ -229,9 +229,6 @@ pub fn set_realtime_priority(prio: i32) -> Priority {
     }
 }
 
-/// The priority the controller thread asks for (of 1..99; the kernel's own interrupt
-/// threads run at 50).
-const RT_PRIORITY: i32 = 40;
 
 struct Shared {
     inbox: Mutex<(u64, Vec<Request>)>,
@@ -254,6 +251,7 @@ impl RealTime {
         mut bus: Logged<Box<dyn Transport>>,
         clock: Arc<RealClock>,
         tick: Duration,
+        priority: u32,
     ) -> Result<RealTime> {
         let shared = Arc::new(Shared {
             inbox: Mutex::new((0, Vec::with_capacity(16))),
@@ -268,7 +266,11 @@ impl RealTime {
             std::thread::Builder::new()
                 .name("can-controller".into())
                 .spawn(move || {
-                    let prio = set_realtime_priority(RT_PRIORITY);
+                    let prio = if priority == 0 {
+                        Priority::Normal("can.realtime_priority is 0".into())
+                    } else {
+                        set_realtime_priority(priority.min(99) as i32)
+                    };
                     match &prio {
                         Priority::RealTime(p) => {
                             tracing::info!("CAN controller thread: SCHED_FIFO priority {p}")
@@ -430,10 +432,13 @@ impl Drop for RealTime {
     }
 }
 
-/// Whether this process may give a thread a real-time priority: tried on a short-lived
-/// thread.
-pub fn probe_realtime() -> Priority {
-    std::thread::spawn(|| set_realtime_priority(RT_PRIORITY))
+/// Whether this process may give a thread real-time priority `prio` (0: not asked): tried
+/// on a short-lived thread.
+pub fn probe_realtime(prio: u32) -> Priority {
+    if prio == 0 {
+        return Priority::Normal("can.realtime_priority is 0".into());
+    }
+    std::thread::spawn(move || set_realtime_priority(prio.min(99) as i32))
         .join()
         .unwrap_or_else(|_| Priority::Normal("the probe thread panicked".into()))
 }

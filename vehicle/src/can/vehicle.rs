@@ -346,7 +346,7 @@ impl CanVehicle {
             camera.clone(),
             false,
         );
-        let rt = RealTime::spawn(controller, bus, clock, tick_of(ctl))?;
+        let rt = RealTime::spawn(controller, bus, clock, tick_of(ctl), can.realtime_priority)?;
         let mut v = CanVehicle {
             link: Link::Real(rt),
             camera,
