@@ -19,7 +19,8 @@ bin=target/release/l2d
 [[ -x "$bin" ]] || { echo "error: build l2d first (cargo build --release)" >&2; exit 2; }
 RANDOM="$seed"
 work="$(mktemp -d -t l2d-kill20-XXXXXX)"
-trap 'rm -rf "$work"' EXIT
+# Kept on a failure, for a look at what differs.
+trap 'if [[ "${ok:-0}" == 1 ]]; then rm -rf "$work"; else echo "kept: $work"; fi' EXIT
 tiny=(--seed "$seed" --set camera.width=16 --set camera.height=16 --set learner.conv_layers=2
   --set learner.optimise_steps=60 --set learner.batch_size=8 --set learner.exploration_episodes=1
   --set sim.time_limit_s=8 --set sim.test_route_length_m=40)
@@ -69,4 +70,6 @@ if [[ -d "$dir" ]]; then
 else
   "$bin" run --tasks "$tasks" --run-dir "$dir" "${tiny[@]}" 2>>"$work/killed.err"
 fi
-"$(dirname "$0")/kill20_compare.py" "$work/reference" "$dir" && echo "PASS: $kills kills, seed $seed"
+"$(dirname "$0")/kill20_compare.py" "$work/reference" "$dir"
+ok=1
+echo "PASS: $kills kills, seed $seed"

@@ -28,5 +28,11 @@ a, b = Path(sys.argv[1]), Path(sys.argv[2])
 for name, x, y in zip(("model.safetensors", "episode records", "events"), outcome(a), outcome(b)):
     if x != y:
         print(f"FAIL: {name} differ between {a} and {b}")
+        if isinstance(x, list):
+            print(f"  {len(x)} against {len(y)} entries")
+            for i, (p, q) in enumerate(zip(x, y)):
+                if p != q:
+                    print(f"  first difference at {i}:\n    {p}\n    {q}")
+                    break
         sys.exit(1)
 print("same model bytes, episodes and events")

@@ -70,7 +70,9 @@ pub fn run(seconds: f64, cfg: &Config, v: &mut serde_json::Value) -> anyhow::Res
         Duration::from_secs_f64(seconds),
     );
     let wall = t0.elapsed().as_secs_f64();
-    let cpu = l2d_agent::bench::process_cpu_seconds().zip(cpu0).map(|(b, a)| b - a);
+    let cpu = l2d_agent::bench::process_cpu_seconds()
+        .zip(cpu0)
+        .map(|(b, a)| b - a);
     stop.store(true, Ordering::SeqCst);
     let mut opt_steps = 0;
     for l in loads {

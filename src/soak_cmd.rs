@@ -93,7 +93,11 @@ pub fn run(args: &SoakArgs, cfg: &Config) -> anyhow::Result<ExitCode> {
         eprintln!(
             "error: the soak found faults missed or handled late: {}{}",
             missed.join(", "),
-            if r.queue_drops > 0 { " (and frames lost in full queues)" } else { "" }
+            if r.queue_drops > 0 {
+                " (and frames lost in full queues)"
+            } else {
+                ""
+            }
         );
         Ok(ExitCode::from(1))
     }

@@ -212,6 +212,16 @@ fn a_run_killed_at_any_moment_resumes_bit_identical() {
             "after a checkpoint's commit, before summary and weights",
         ),
         ("save:derived:2", "after a checkpoint's summary and weights"),
+        // The seventh save is `done`'s: killed after it, the run is complete, and the
+        // resume must not append a second `done` (found by benches/kill20.sh).
+        (
+            "save:committed:7",
+            "after done's checkpoint commit, before summary and weights",
+        ),
+        (
+            "save:derived:7",
+            "after done's checkpoint, summary and weights",
+        ),
         (
             "save:state:1",
             "while the run's first checkpoint was written",

@@ -365,6 +365,9 @@ struct Agent {
     run_id: String,
     checkpointer: Checkpointer,
     script: Option<VecDeque<Task>>,
+    /// Resumed from a checkpoint whose last task was `done`: that `done` is not run again
+    /// (a kill after it was saved would otherwise append it twice to events.jsonl).
+    resumed_done: bool,
     scale: ActionScale,
     policy_step: Duration,
     realtime: f32,
@@ -403,6 +406,7 @@ impl Agent {
             checkpointer: Checkpointer::new(&s.run),
             run: s.run,
             script: s.script.map(VecDeque::from),
+            resumed_done: false,
             scale: s.scale,
             policy_step: Duration::from_secs_f32(s.policy_step_s),
             realtime: s.realtime,
@@ -447,6 +451,12 @@ impl Agent {
         self.undo.drain(..excess);
         self.run_id = saved.run_id;
         self.checkpointer = checkpointer;
+        // events.jsonl is cut to the checkpoint here: its last line is the last saved task.
+        self.resumed_done =
+            std::fs::read_to_string(self.run.dir().join(crate::runfolder::EVENTS_FILE))
+                .ok()
+                .and_then(|t| serde_json::from_str::<serde_json::Value>(t.lines().last()?).ok())
+                .is_some_and(|v| v["task"] == "done");
         let summary = self.summary_bytes()?;
         let model = self.model_bytes()?;
         self.checkpointer
@@ -615,6 +625,9 @@ impl Agent {
         loop {
             self.emit(Event::Idle(self.status()));
             let cmd = self.next_command();
+            if !matches!(cmd, Command::Run(Task::Done)) {
+                self.resumed_done = false;
+            }
             match cmd {
                 Command::Run(task @ (Task::Train | Task::Test)) => self.task(task)?,
                 Command::Run(Task::Undo) => self.undo()?,
@@ -623,6 +636,10 @@ impl Agent {
                         task: Task::Done,
                         index: 0,
                     });
+                    if std::mem::take(&mut self.resumed_done) {
+                        tracing::info!("the run was already done: nothing left to run");
+                        return Ok(());
+                    }
                     return self.after_task(Task::Done);
                 }
                 Command::Quit => {

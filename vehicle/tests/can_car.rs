@@ -596,7 +596,8 @@ fn the_real_time_controller_thread_drives_and_its_watchdog_fires() {
     use std::sync::atomic::{AtomicBool, Ordering};
 
     let clock = Arc::new(RealClock::new());
-    let (l2d_end, mut car_end) = SimBus::pair_with_clock("vcan-test", Some(clock.clone() as Arc<dyn Clock>));
+    let (l2d_end, mut car_end) =
+        SimBus::pair_with_clock("vcan-test", Some(clock.clone() as Arc<dyn Clock>));
     let ecu = Arc::new(Mutex::new(SimEcu::new(
         &SimConfig::default(),
         &CameraConfig::default(),
@@ -681,7 +682,8 @@ fn dropping_a_real_time_car_stops_it_before_the_thread_ends() {
     use std::sync::atomic::{AtomicBool, Ordering};
 
     let clock = Arc::new(RealClock::new());
-    let (l2d_end, mut car_end) = SimBus::pair_with_clock("vcan-drop", Some(clock.clone() as Arc<dyn Clock>));
+    let (l2d_end, mut car_end) =
+        SimBus::pair_with_clock("vcan-drop", Some(clock.clone() as Arc<dyn Clock>));
     let ecu = Arc::new(Mutex::new(SimEcu::new(
         &SimConfig::default(),
         &CameraConfig::default(),
@@ -734,7 +736,11 @@ fn dropping_a_real_time_car_stops_it_before_the_thread_ends() {
     drop(v);
     let e = ecu.lock().unwrap();
     assert!(!e.engaged());
-    assert_eq!(e.reason(), CarReason::Requested, "left automation at l2d's request");
+    assert_eq!(
+        e.reason(),
+        CarReason::Requested,
+        "left automation at l2d's request"
+    );
     drop(e);
     stop.store(true, Ordering::SeqCst);
     ecu_thread.join().unwrap();

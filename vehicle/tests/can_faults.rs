@@ -142,7 +142,9 @@ fn implausible_wheel_speeds_end_the_episode_within_200_ms() {
         let rig = v.rig().unwrap();
         let t0 = rig.now();
         rig.ecu_mut().set_faults(faults);
-        let s = (0..5).map(|_| v.step(go(8.0)).unwrap()).find(|s| s.end.is_some());
+        let s = (0..5)
+            .map(|_| v.step(go(8.0)).unwrap())
+            .find(|s| s.end.is_some());
         let end = s.map(|s| s.end.unwrap());
         assert_eq!(
             end,
@@ -386,4 +388,34 @@ fn watchdog_and_car_fault_ends_are_not_terminal() {
     }
     // Still disengagements in Table I.
     assert!(EpisodeEnd::Watchdog(WatchdogReason::PolicyStale).is_disengagement());
+}
+
+/// A candump log on a full disk (`/dev/full`): the log stops, the car drives on and stops
+/// normally (the log is written by its own thread, never by the controller's tick).
+#[test]
+fn a_can_log_on_a_full_disk_stops_the_log_not_the_car() {
+    if !std::path::Path::new("/dev/full").exists() {
+        eprintln!("skipped: no /dev/full here");
+        return;
+    }
+    let can = CanConfig {
+        interface: "sim".into(),
+        log: Some("/dev/full".into()),
+        ..Default::default()
+    };
+    let mut v = CanVehicle::new(
+        &can,
+        &ControlConfig::default(),
+        &CameraConfig::default(),
+        &SimConfig::default(),
+        SEED,
+    )
+    .unwrap();
+    v.wait_for_reset(EpisodeKind::Test { start_m: 0.0 })
+        .unwrap();
+    // 60 steps: 3,600 frames, several flushes of the log's buffer into the full disk.
+    for _ in 0..60 {
+        assert_eq!(v.step(go(8.0)).unwrap().end, None);
+    }
+    v.stop().unwrap();
 }

@@ -5,6 +5,7 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+use l2d_vehicle::EpisodeKind;
 use l2d_vehicle::camera::CameraConfig;
 use l2d_vehicle::can::ecu::{SimEcu, limits};
 use l2d_vehicle::can::protocol::{
@@ -14,7 +15,6 @@ use l2d_vehicle::can::protocol::{
 use l2d_vehicle::can::{BusEnd, SimBus, Transport};
 use l2d_vehicle::clock::{Clock, SimClock};
 use l2d_vehicle::sim::SimConfig;
-use l2d_vehicle::EpisodeKind;
 
 const TICK: Duration = Duration::from_millis(10);
 
@@ -74,7 +74,11 @@ impl Host {
                 out = (s.engaged, s.ready);
             }
         }
-        assert_eq!(self.ecu.decoder().stats().total(), 0, "the frames are valid");
+        assert_eq!(
+            self.ecu.decoder().stats().total(),
+            0,
+            "the frames are valid"
+        );
         out
     }
 
@@ -127,7 +131,11 @@ fn above_ten_km_h_the_steering_step_halves_and_the_throttle_is_capped() {
     assert!((a.steer_deg - before).abs() <= limits::STEER_STEP_FAST_DEG + 1e-4);
     let cap = limits::throttle_cap(12.0);
     assert!((cap - 0.6).abs() < 1e-6);
-    assert!(a.throttle <= cap + 1e-6, "throttle {} over the cap {cap}", a.throttle);
+    assert!(
+        a.throttle <= cap + 1e-6,
+        "throttle {} over the cap {cap}",
+        a.throttle
+    );
     // No throttle at all at 15 km/h; the brake always goes through, and wins.
     h.ecu.world_mut().unwrap().set_speed_mps(15.0 / 3.6);
     h.tick(SysState::Driving, 0.0, 100.0, 0.0);

@@ -140,14 +140,8 @@ pub fn controller_timing(
             log: None,
             ..can.clone()
         };
-        let mut car = CanVehicle::with_transport(
-            &can,
-            ctl,
-            cam,
-            Box::new(l2d_end),
-            camera,
-            clock.clone(),
-        )?;
+        let mut car =
+            CanVehicle::with_transport(&can, ctl, cam, Box::new(l2d_end), camera, clock.clone())?;
         let start = Instant::now();
         let (mut steps, mut episodes) = (0u64, 0u64);
         let mut measuring = false;

@@ -45,7 +45,10 @@ impl CandumpWriter {
 
     /// Append one frame seen on `interface` at `unix_us` microseconds since the UNIX epoch.
     pub fn write(&mut self, unix_us: u64, interface: &str, frame: &CanFrame) -> Result<()> {
-        if let Err(e) = self.out.write_all(line(unix_us, interface, frame).as_bytes()) {
+        if let Err(e) = self
+            .out
+            .write_all(line(unix_us, interface, frame).as_bytes())
+        {
             self.failed = true;
             return Err(e).with_context(|| format!("cannot write CAN log {}", self.path.display()));
         }

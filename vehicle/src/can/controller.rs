@@ -23,10 +23,10 @@ use super::protocol::{
 use super::transport::Transport;
 
 mod checks;
-use checks::MOVING_KMH;
 use crate::camera::{Frame, FrameSource};
 use crate::control::{ActionLimiter, ControlConfig, SpeedController};
 use crate::{Action, EpisodeEnd, Image, LinkStatus, Observation, WatchdogReason};
+use checks::MOVING_KMH;
 
 /// Below this measured speed the car counts as at rest, km/h.
 const AT_REST_KMH: f32 = 0.05;
@@ -288,12 +288,10 @@ impl Controller {
             }
         }
         let fault = bus.link_fault();
-        if fault.is_some() && fault != self.link_fault {
-            tracing::error!(
-                "{}: CAN link fault: {}",
-                self.interface,
-                fault.expect("checked")
-            );
+        if let Some(f) = fault
+            && fault != self.link_fault
+        {
+            tracing::error!("{}: CAN link fault: {f}", self.interface);
         }
         self.link_fault = fault;
         self.watch_camera();

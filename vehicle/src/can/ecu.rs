@@ -303,11 +303,17 @@ impl SimEcu {
             let (throttle, brake) = if pedal.brake_pct > 0.0 {
                 (0.0, pedal.brake_pct / 100.0)
             } else {
-                ((pedal.throttle_pct / 100.0).min(limits::throttle_cap(speed)), 0.0)
+                (
+                    (pedal.throttle_pct / 100.0).min(limits::throttle_cap(speed)),
+                    0.0,
+                )
             };
             // The wheels move at most one step per frame from where they are.
             let step = limits::steer_step_deg(speed);
-            let measured = self.world.as_ref().map_or(0.0, |w| -w.steering() * self.max_steer_deg);
+            let measured = self
+                .world
+                .as_ref()
+                .map_or(0.0, |w| -w.steering() * self.max_steer_deg);
             let steer_deg = measured + (steer.angle_deg - measured).clamp(-step, step);
             self.applied = Applied {
                 steer_deg,
@@ -335,7 +341,10 @@ impl SimEcu {
             self.reason = CarReason::None;
             self.engage_at = None;
             self.engaged_ticks = 0;
-            let measured = self.world.as_ref().map_or(0.0, |w| -w.steering() * self.max_steer_deg);
+            let measured = self
+                .world
+                .as_ref()
+                .map_or(0.0, |w| -w.steering() * self.max_steer_deg);
             self.applied = Applied {
                 steer_deg: measured,
                 throttle: 0.0,

@@ -65,7 +65,12 @@ impl FaultState {
     }
 
     /// The frames to deliver for one frame sent at `now`, each with its arrival time.
-    pub(crate) fn apply(&mut self, frame: &CanFrame, now: Duration, out: &mut VecDeque<(CanFrame, Duration)>) {
+    pub(crate) fn apply(
+        &mut self,
+        frame: &CanFrame,
+        now: Duration,
+        out: &mut VecDeque<(CanFrame, Duration)>,
+    ) {
         let f = &mut self.faults;
         let id = frame.id as u16;
         if f.mute || f.bus_off || (!frame.extended && f.drop_ids.contains(&id)) {

@@ -22,9 +22,9 @@ pub mod soak;
 pub mod transport;
 mod vehicle;
 
+pub use faults::LinkFaults;
 pub use frame::CanFrame;
 pub use protocol::{DecodeErrorKind, DecodeStats, Decoder, Message};
-pub use faults::LinkFaults;
 pub use transport::{BusEnd, LinkFault, Logged, SimBus, SocketCan, Transport};
 pub use vehicle::{CanVehicle, SimRig};
 

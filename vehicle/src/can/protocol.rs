@@ -7,7 +7,6 @@
 //! The DBC file is the specification; `tests/dbc.rs` parses it and checks this module
 //! against it signal by signal.
 
-
 use super::frame::CanFrame;
 use crate::DisengageReason;
 
@@ -531,17 +530,37 @@ impl Message {
 
     /// The payload signals' physical values, in the order of [`MessageSpec::payload_signals`].
     pub fn values(&self) -> Vec<f64> {
+        let (v, n) = self.values_fixed();
+        v[..n].to_vec()
+    }
+
+    /// [`Message::values`] without allocating (the encoder runs in the controller's tick):
+    /// up to three values and how many there are.
+    fn values_fixed(&self) -> ([f64; 3], usize) {
         match *self {
-            Message::DbwState(m) => vec![
-                f64::from(u8::from(m.engaged)),
-                f64::from(u8::from(m.ready)),
-                f64::from(m.reason as u8),
-            ],
-            Message::SteerCmd(m) => vec![f64::from(m.angle_deg)],
-            Message::PedalCmd(m) => vec![f64::from(m.throttle_pct), f64::from(m.brake_pct)],
-            Message::Heartbeat(m) => vec![f64::from(m.state as u8), f64::from(m.stop_reason as u8)],
-            Message::WheelSpeed(m) => vec![f64::from(m.rear_left_kmh), f64::from(m.rear_right_kmh)],
-            Message::SteerReport(m) => vec![f64::from(m.angle_deg)],
+            Message::DbwState(m) => (
+                [
+                    f64::from(u8::from(m.engaged)),
+                    f64::from(u8::from(m.ready)),
+                    f64::from(m.reason as u8),
+                ],
+                3,
+            ),
+            Message::SteerCmd(m) => ([f64::from(m.angle_deg), 0.0, 0.0], 1),
+            Message::PedalCmd(m) => ([f64::from(m.throttle_pct), f64::from(m.brake_pct), 0.0], 2),
+            Message::Heartbeat(m) => (
+                [
+                    f64::from(m.state as u8),
+                    f64::from(m.stop_reason as u8),
+                    0.0,
+                ],
+                2,
+            ),
+            Message::WheelSpeed(m) => (
+                [f64::from(m.rear_left_kmh), f64::from(m.rear_right_kmh), 0.0],
+                2,
+            ),
+            Message::SteerReport(m) => ([f64::from(m.angle_deg), 0.0, 0.0], 1),
         }
     }
 
@@ -599,7 +618,8 @@ pub struct EncodeError {
 pub fn encode(msg: &Message, counter: u8) -> Result<CanFrame, EncodeError> {
     let spec = msg.spec();
     let mut payload = 0u64;
-    for (s, v) in spec.payload_signals().iter().zip(msg.values()) {
+    let (values, n) = msg.values_fixed();
+    for (s, &v) in spec.payload_signals().iter().zip(&values[..n]) {
         if !v.is_finite() {
             return Err(EncodeError {
                 message: spec.name,

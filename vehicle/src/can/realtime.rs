@@ -25,10 +25,7 @@ use crate::{Action, EpisodeEnd, Image, Observation};
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) enum Request {
     /// [`Controller::request_reset`].
-    Reset {
-        route_m: f32,
-        time_limit: Duration,
-    },
+    Reset { route_m: f32, time_limit: Duration },
     /// [`Controller::request_stop`].
     Stop,
     /// [`Controller::begin_step`].
@@ -186,7 +183,11 @@ impl TickStats {
 
     /// The `q` quantile (0..1) of the period, to the bucket's upper edge.
     pub fn period_quantile(&self, q: f64) -> Option<Duration> {
-        let counts: Vec<u64> = self.hist.iter().map(|b| b.load(Ordering::Relaxed)).collect();
+        let counts: Vec<u64> = self
+            .hist
+            .iter()
+            .map(|b| b.load(Ordering::Relaxed))
+            .collect();
         let total: u64 = counts.iter().sum();
         if total == 0 {
             return None;
@@ -228,7 +229,6 @@ pub fn set_realtime_priority(prio: i32) -> Priority {
         Priority::Normal(std::io::Error::from_raw_os_error(r).to_string())
     }
 }
-
 
 struct Shared {
     inbox: Mutex<(u64, Vec<Request>)>,

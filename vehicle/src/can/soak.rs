@@ -141,10 +141,9 @@ impl Fault {
     pub fn expected_end(self) -> Option<&'static str> {
         Some(match self {
             Fault::PolicyStall => "watchdog:policy_stale",
-            Fault::CarSilent
-            | Fault::EcuStateSilent
-            | Fault::BadCrcLong
-            | Fault::CounterFrozen => "watchdog:telemetry_stale",
+            Fault::CarSilent | Fault::EcuStateSilent | Fault::BadCrcLong | Fault::CounterFrozen => {
+                "watchdog:telemetry_stale"
+            }
             Fault::L2dSilent => "disengaged:car_fault",
             Fault::BusOff => "watchdog:link_fault",
             Fault::CameraStall | Fault::CameraFrozen => "watchdog:camera_stale",
@@ -171,10 +170,9 @@ impl Fault {
         let tick = Duration::from_millis(10);
         match self {
             Fault::PolicyStall => ms(can.policy_timeout_ms) + tick,
-            Fault::CarSilent
-            | Fault::EcuStateSilent
-            | Fault::BadCrcLong
-            | Fault::CounterFrozen => ms(can.telemetry_timeout_ms) + tick,
+            Fault::CarSilent | Fault::EcuStateSilent | Fault::BadCrcLong | Fault::CounterFrozen => {
+                ms(can.telemetry_timeout_ms) + tick
+            }
             Fault::L2dSilent => super::ecu::COMMAND_TIMEOUT + tick,
             Fault::CameraStall | Fault::CameraFrozen => ms(can.camera_timeout_ms) + tick,
             Fault::WheelsStuckZero | Fault::WheelDisagrees => Duration::from_millis(200),
@@ -330,9 +328,9 @@ pub fn soak(
             // Tolerated: the episode may end only by the road (the route, the time, the
             // simulated driver's own takeover), never by a watchdog.
             None => {
-                miss |= out
-                    .end
-                    .is_some_and(|e| matches!(e, EpisodeEnd::Watchdog(_) | EpisodeEnd::InvalidAction));
+                miss |= out.end.is_some_and(|e| {
+                    matches!(e, EpisodeEnd::Watchdog(_) | EpisodeEnd::InvalidAction)
+                });
             }
         }
         if miss {
@@ -484,7 +482,7 @@ fn inject(rig: &mut SimRig, fault: Fault, rng: &mut Pcg64Mcg) -> Outcome {
     let tps = 10;
     // The policy's next action at the next step boundary (now, for the action faults).
     // The policy's next action is due at the step boundary the rig stands at (now).
-    let mut next_act = if step % tps == 0 {
+    let mut next_act = if step.is_multiple_of(tps) {
         step
     } else {
         (step / tps + 1) * tps
@@ -496,7 +494,10 @@ fn inject(rig: &mut SimRig, fault: Fault, rng: &mut Pcg64Mcg) -> Outcome {
             clear_faults(rig);
             clear_at = None;
         }
-        if acting && rig.controller().end().is_none() && rig.controller().episode_ticks() >= next_act {
+        if acting
+            && rig.controller().end().is_none()
+            && rig.controller().episode_ticks() >= next_act
+        {
             let a = first.take().unwrap_or_else(|| action(rig));
             if let Some(applied) = rig.act(a)
                 && (!applied.is_finite()
@@ -526,7 +527,9 @@ fn inject(rig: &mut SimRig, fault: Fault, rng: &mut Pcg64Mcg) -> Outcome {
                 break;
             }
         }
-        if fault.expected_end().is_none() && ended_at.is_none() && rig.now() - t0 >= tolerated_window
+        if fault.expected_end().is_none()
+            && ended_at.is_none()
+            && rig.now() - t0 >= tolerated_window
         {
             break;
         }

@@ -367,9 +367,7 @@ pub fn link_fault_of(err: &socketcan::CanError) -> (Option<LinkFault>, bool) {
                 fault = fault.or(Some(LinkFault::ErrorPassive))
             }
             // Back to error active, or restarted after a bus off: the fault is over.
-            ErrorCause::Controller(p) if p.contains(ControllerProblems::ACTIVE) => {
-                restarted = true
-            }
+            ErrorCause::Controller(p) if p.contains(ControllerProblems::ACTIVE) => restarted = true,
             ErrorCause::Restarted => restarted = true,
             _ => {}
         }
@@ -413,7 +411,9 @@ impl Transport for SocketCan {
         use socketcan::{EmbeddedFrame, Frame, Socket};
         loop {
             let read = if self.timestamps {
-                self.sock.read_frame_with_timestamp().map(|(f, t)| (f, Some(t)))
+                self.sock
+                    .read_frame_with_timestamp()
+                    .map(|(f, t)| (f, Some(t)))
             } else {
                 self.sock.read_frame().map(|f| (f, None))
             };
@@ -436,12 +436,13 @@ impl Transport for SocketCan {
                     if restarted {
                         self.fault = None;
                     }
-                    if fault.is_some() && fault != self.fault {
+                    if let Some(f) = fault
+                        && fault != self.fault
+                    {
                         tracing::error!(
-                            "CAN interface {}: {}; restart it with `sudo ip link set {} type can \
+                            "CAN interface {}: {f}; restart it with `sudo ip link set {} type can \
                              restart-ms 100` (vehicle/CAN.md)",
                             self.iface,
-                            fault.unwrap(),
                             self.iface
                         );
                     }
@@ -457,12 +458,9 @@ impl Transport for SocketCan {
                 out.len = f.dlc() as u8;
             }
             let stamp = match (&self.clock, at) {
-                (Some(c), Some(t)) => t
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .ok()
-                    .and_then(|u| {
-                        Duration::try_from_secs_f64(u.as_secs_f64() - c.epoch_unix_s()).ok()
-                    }),
+                (Some(c), Some(t)) => t.duration_since(std::time::UNIX_EPOCH).ok().and_then(|u| {
+                    Duration::try_from_secs_f64(u.as_secs_f64() - c.epoch_unix_s()).ok()
+                }),
                 _ => None,
             };
             return Ok(Some((out, stamp)));
@@ -700,6 +698,103 @@ mod tests {
         assert!(e.contains("CAN interface lo"), "{e}");
         assert!(e.contains("ip link show lo"), "{e}");
         assert!(start.elapsed() < std::time::Duration::from_secs(5));
+    }
+
+    /// The kernel's error frames (the real socket asks for them with CAN_RAW_ERR_FILTER)
+    /// become link faults; a restart or a return to error active clears them.
+    #[test]
+    fn error_frames_become_link_faults() {
+        let fault = |id: u32, data: [u8; 8]| {
+            let f = socketcan::CanErrorFrame::new_error(id, &data).unwrap();
+            link_fault_of(&socketcan::CanError::from(f))
+        };
+        // CAN_ERR_BUSOFF (0x40).
+        assert_eq!(fault(0x40, [0; 8]), (Some(LinkFault::BusOff), false));
+        // CAN_ERR_ACK (0x20).
+        assert_eq!(fault(0x20, [0; 8]), (Some(LinkFault::NoAck), false));
+        // CAN_ERR_CRTL (0x04), RX passive (0x10) and TX passive (0x20) in data[1].
+        assert_eq!(
+            fault(0x04, [0, 0x10, 0, 0, 0, 0, 0, 0]),
+            (Some(LinkFault::ErrorPassive), false)
+        );
+        assert_eq!(
+            fault(0x04, [0, 0x20, 0, 0, 0, 0, 0, 0]),
+            (Some(LinkFault::ErrorPassive), false)
+        );
+        // Bus off with the controller's warning: bus off wins.
+        assert_eq!(
+            fault(0x44, [0, 0x20, 0, 0, 0, 0, 0, 0]).0,
+            Some(LinkFault::BusOff)
+        );
+        // CAN_ERR_RESTARTED (0x100), and back to error active (0x40 in data[1]).
+        assert_eq!(fault(0x100, [0; 8]), (None, true));
+        assert_eq!(fault(0x04, [0, 0x40, 0, 0, 0, 0, 0, 0]), (None, true));
+        // A lost arbitration is no fault of the link.
+        assert_eq!(fault(0x02, [3, 0, 0, 0, 0, 0, 0, 0]), (None, false));
+    }
+
+    /// The in-process bus's injected faults: delay holds frames back, bus off fails sends and
+    /// receives nothing, a frozen counter and a bad checksum keep the frame otherwise.
+    #[test]
+    fn injected_link_faults_shape_what_arrives() {
+        use crate::can::protocol::{Message, Sequencer, SteerCmd, checksum};
+        let clock = Arc::new(crate::clock::SimClock::new(0.0));
+        let (mut a, mut b) = SimBus::pair_with_clock("sim", Some(clock.clone() as SharedClock));
+        let mut seq = Sequencer::new();
+        let frame = |seq: &mut Sequencer| {
+            seq.encode(&Message::SteerCmd(SteerCmd { angle_deg: 1.0 }))
+                .unwrap()
+        };
+        a.set_faults(LinkFaults {
+            delay: Duration::from_millis(30),
+            ..Default::default()
+        });
+        a.send(&frame(&mut seq)).unwrap();
+        clock.advance(Duration::from_millis(20));
+        assert_eq!(b.try_recv_stamped().unwrap(), None);
+        clock.advance(Duration::from_millis(10));
+        let (_, at) = b.try_recv_stamped().unwrap().unwrap();
+        assert_eq!(
+            at,
+            Some(Duration::from_millis(30)),
+            "stamped at its arrival"
+        );
+        a.set_faults(LinkFaults {
+            freeze_counter_ids: vec![0x0A0],
+            ..Default::default()
+        });
+        for _ in 0..3 {
+            a.send(&frame(&mut seq)).unwrap();
+            let f = b.try_recv().unwrap().unwrap();
+            assert_eq!(f.data[6] & 0x0F, 0);
+            assert_eq!(f.data[7], checksum(0x0A0, &f.data));
+        }
+        a.set_faults(LinkFaults {
+            bad_crc_ids: vec![0x0A0],
+            ..Default::default()
+        });
+        a.send(&frame(&mut seq)).unwrap();
+        let f = b.try_recv().unwrap().unwrap();
+        assert_ne!(f.data[7], checksum(0x0A0, &f.data));
+        a.set_faults(LinkFaults {
+            bus_off: true,
+            ..Default::default()
+        });
+        assert!(a.send(&frame(&mut seq)).is_err());
+        assert_eq!(a.link_fault(), Some(LinkFault::BusOff));
+        b.send(&frame(&mut seq)).unwrap();
+        assert_eq!(
+            a.try_recv().unwrap(),
+            None,
+            "a bus-off node receives nothing"
+        );
+        a.set_faults(LinkFaults {
+            duplicate: true,
+            ..Default::default()
+        });
+        a.send(&frame(&mut seq)).unwrap();
+        assert!(b.try_recv().unwrap().is_some() && b.try_recv().unwrap().is_some());
+        assert_eq!(b.try_recv().unwrap(), None);
     }
 
     #[test]

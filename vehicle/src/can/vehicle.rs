@@ -65,7 +65,10 @@ impl SimRig {
         run_seed: u64,
     ) -> Result<SimRig> {
         let clock = Arc::new(SimClock::starting_now());
-        let (l2d_end, car_end) = SimBus::pair_with_clock(SIM_INTERFACE, Some(clock.clone() as crate::clock::SharedClock));
+        let (l2d_end, car_end) = SimBus::pair_with_clock(
+            SIM_INTERFACE,
+            Some(clock.clone() as crate::clock::SharedClock),
+        );
         let ecu = SimEcu::new(
             sim,
             cam,
@@ -211,7 +214,11 @@ impl Link {
     }
 
     /// Run the controller until `done` holds (true) or `timeout` of its time passes (false).
-    fn run_until(&mut self, timeout: Duration, mut done: impl FnMut(&View) -> bool) -> Result<bool> {
+    fn run_until(
+        &mut self,
+        timeout: Duration,
+        mut done: impl FnMut(&View) -> bool,
+    ) -> Result<bool> {
         match self {
             Link::Sim(r) => {
                 let start = r.now();
@@ -555,7 +562,9 @@ impl Vehicle for CanVehicle {
 
     fn stop(&mut self) -> Result<()> {
         self.link.request(Request::Stop)?;
-        let done = self.link.run_until(self.stop_wait(), |c| c.phase == Phase::Off)?;
+        let done = self
+            .link
+            .run_until(self.stop_wait(), |c| c.phase == Phase::Off)?;
         if let Link::Sim(r) = &mut self.link {
             r.flush();
         }
@@ -599,9 +608,7 @@ impl Drop for CanVehicle {
             // is the fallback if this fails.
             let wait = self.stop_wait();
             if self.link.request(Request::Stop).is_ok() {
-                self.link
-                    .run_until(wait, |c| c.phase == Phase::Off)
-                    .ok();
+                self.link.run_until(wait, |c| c.phase == Phase::Off).ok();
             }
         }
     }

@@ -159,7 +159,9 @@ pub fn parse(frame: &CanFrame) -> Result<Decoded, DecodeError> {
             ),
         ));
     }
-    let mut raw = Vec::with_capacity(spec.signals.len());
+    // At most three payload signals: no allocation per frame.
+    let mut raw = [0i64; 3];
+    let mut n = 0;
     for s in spec.payload_signals() {
         let r = s.raw(payload);
         if !s.in_range(r) {
@@ -176,9 +178,11 @@ pub fn parse(frame: &CanFrame) -> Result<Decoded, DecodeError> {
                 ),
             ));
         }
-        raw.push(r);
+        raw[n] = r;
+        n += 1;
     }
-    let Some(msg) = Message::from_raw(index, &raw) else {
+    let raw = &raw[..n];
+    let Some(msg) = Message::from_raw(index, raw) else {
         return Err(err(
             DecodeErrorKind::OutOfRange,
             format!(
