@@ -212,6 +212,16 @@ fn a_run_killed_at_any_moment_resumes_bit_identical() {
             "after a checkpoint's commit, before summary and weights",
         ),
         ("save:derived:2", "after a checkpoint's summary and weights"),
+        // The seventh save is `done`'s: killed after it, the run is complete, and the
+        // resume must not append a second `done` (found by benches/kill20.sh).
+        (
+            "save:committed:7",
+            "after done's checkpoint commit, before summary and weights",
+        ),
+        (
+            "save:derived:7",
+            "after done's checkpoint, summary and weights",
+        ),
         (
             "save:state:1",
             "while the run's first checkpoint was written",
@@ -431,6 +441,12 @@ fn a_checkpoint_that_cannot_be_written_stops_the_run_and_keeps_the_previous_one(
         err.contains("cannot save the run after train")
             && err.contains("state-000002.safetensors")
             && err.contains("the car is stopped"),
+        "{err}"
+    );
+    // Printed once (not also as the log's ERROR line and an `error:` event line).
+    assert_eq!(
+        err.matches("cannot save the run after train").count(),
+        1,
         "{err}"
     );
     std::fs::remove_dir(&blocker).unwrap();

@@ -296,6 +296,10 @@ pub struct AgentHandle {
     pub thread: JoinHandle<Result<Summary>>,
 }
 
+/// The tracing target of the "run failed" log line: `l2d.log` records it, and a terminal
+/// logger may leave it out because the caller prints the error returned by [`join`].
+pub const RUN_FAILED_TARGET: &str = "l2d::run_failed";
+
 /// Wait for the agent thread to end: the run's final summary, or why it failed.
 pub fn join(thread: JoinHandle<Result<Summary>>) -> Result<Summary> {
     thread
@@ -361,6 +365,9 @@ struct Agent {
     run_id: String,
     checkpointer: Checkpointer,
     script: Option<VecDeque<Task>>,
+    /// Resumed from a checkpoint whose last task was `done`: that `done` is not run again
+    /// (a kill after it was saved would otherwise append it twice to events.jsonl).
+    resumed_done: bool,
     scale: ActionScale,
     policy_step: Duration,
     realtime: f32,
@@ -399,6 +406,7 @@ impl Agent {
             checkpointer: Checkpointer::new(&s.run),
             run: s.run,
             script: s.script.map(VecDeque::from),
+            resumed_done: false,
             scale: s.scale,
             policy_step: Duration::from_secs_f32(s.policy_step_s),
             realtime: s.realtime,
@@ -443,6 +451,12 @@ impl Agent {
         self.undo.drain(..excess);
         self.run_id = saved.run_id;
         self.checkpointer = checkpointer;
+        // events.jsonl is cut to the checkpoint here: its last line is the last saved task.
+        self.resumed_done =
+            std::fs::read_to_string(self.run.dir().join(crate::runfolder::EVENTS_FILE))
+                .ok()
+                .and_then(|t| serde_json::from_str::<serde_json::Value>(t.lines().last()?).ok())
+                .is_some_and(|v| v["task"] == "done");
         let summary = self.summary_bytes()?;
         let model = self.model_bytes()?;
         self.checkpointer
@@ -575,7 +589,8 @@ impl Agent {
                 Ok(summary)
             }
             Err(e) => {
-                tracing::error!("run failed: {e:#}");
+                // The binary prints the run's error itself; this line is for l2d.log.
+                tracing::error!(target: RUN_FAILED_TARGET, "run failed: {e:#}");
                 self.emit(Event::Error(format!("{e:#}")));
                 self.emit(Event::Finished(Box::new(summary)));
                 Err(e)
@@ -610,6 +625,9 @@ impl Agent {
         loop {
             self.emit(Event::Idle(self.status()));
             let cmd = self.next_command();
+            if !matches!(cmd, Command::Run(Task::Done)) {
+                self.resumed_done = false;
+            }
             match cmd {
                 Command::Run(task @ (Task::Train | Task::Test)) => self.task(task)?,
                 Command::Run(Task::Undo) => self.undo()?,
@@ -618,6 +636,10 @@ impl Agent {
                         task: Task::Done,
                         index: 0,
                     });
+                    if std::mem::take(&mut self.resumed_done) {
+                        tracing::info!("the run was already done: nothing left to run");
+                        return Ok(());
+                    }
                     return self.after_task(Task::Done);
                 }
                 Command::Quit => {
@@ -942,7 +964,7 @@ impl Agent {
             steps += 1;
             distance += step.reward_m;
             if task == EpisodeTask::Train {
-                let terminal = step.end.is_some_and(|e| e.is_disengagement());
+                let terminal = step.end.is_some_and(|e| e.is_terminal());
                 self.policy.remember(
                     &obs,
                     &step.applied,

@@ -7,8 +7,6 @@
 //! The DBC file is the specification; `tests/dbc.rs` parses it and checks this module
 //! against it signal by signal.
 
-use std::fmt;
-
 use super::frame::CanFrame;
 use crate::DisengageReason;
 
@@ -221,7 +219,7 @@ pub const MESSAGES: [MessageSpec; 6] = [
         cycle_ms: 10,
         signals: &[
             SignalSpec::new("SysState", 0, 3, false, 1.0, 0.0, 3.0, ""),
-            SignalSpec::new("StopReason", 8, 4, false, 1.0, 0.0, 5.0, ""),
+            SignalSpec::new("StopReason", 8, 4, false, 1.0, 0.0, 7.0, ""),
             COUNTER,
             CHECKSUM,
         ],
@@ -402,16 +400,23 @@ pub enum StopReason {
     CameraStale = 4,
     /// The policy sent a NaN or infinite action.
     InvalidAction = 5,
+    /// The wheel speeds are implausible (the two wheels disagree, a jump no car makes, or
+    /// throttle without motion).
+    SensorImplausible = 6,
+    /// The CAN link itself failed (bus off, error passive).
+    LinkFault = 7,
 }
 
 impl StopReason {
-    const ALL: [StopReason; 6] = [
+    const ALL: [StopReason; 8] = [
         StopReason::None,
         StopReason::EpisodeEnd,
         StopReason::PolicyStale,
         StopReason::TelemetryStale,
         StopReason::CameraStale,
         StopReason::InvalidAction,
+        StopReason::SensorImplausible,
+        StopReason::LinkFault,
     ];
 
     /// The DBC's name of this value.
@@ -423,6 +428,8 @@ impl StopReason {
             "TELEMETRY_STALE",
             "CAMERA_STALE",
             "INVALID_ACTION",
+            "SENSOR_IMPLAUSIBLE",
+            "LINK_FAULT",
         ][self as usize]
     }
 }
@@ -523,17 +530,37 @@ impl Message {
 
     /// The payload signals' physical values, in the order of [`MessageSpec::payload_signals`].
     pub fn values(&self) -> Vec<f64> {
+        let (v, n) = self.values_fixed();
+        v[..n].to_vec()
+    }
+
+    /// [`Message::values`] without allocating (the encoder runs in the controller's tick):
+    /// up to three values and how many there are.
+    fn values_fixed(&self) -> ([f64; 3], usize) {
         match *self {
-            Message::DbwState(m) => vec![
-                f64::from(u8::from(m.engaged)),
-                f64::from(u8::from(m.ready)),
-                f64::from(m.reason as u8),
-            ],
-            Message::SteerCmd(m) => vec![f64::from(m.angle_deg)],
-            Message::PedalCmd(m) => vec![f64::from(m.throttle_pct), f64::from(m.brake_pct)],
-            Message::Heartbeat(m) => vec![f64::from(m.state as u8), f64::from(m.stop_reason as u8)],
-            Message::WheelSpeed(m) => vec![f64::from(m.rear_left_kmh), f64::from(m.rear_right_kmh)],
-            Message::SteerReport(m) => vec![f64::from(m.angle_deg)],
+            Message::DbwState(m) => (
+                [
+                    f64::from(u8::from(m.engaged)),
+                    f64::from(u8::from(m.ready)),
+                    f64::from(m.reason as u8),
+                ],
+                3,
+            ),
+            Message::SteerCmd(m) => ([f64::from(m.angle_deg), 0.0, 0.0], 1),
+            Message::PedalCmd(m) => ([f64::from(m.throttle_pct), f64::from(m.brake_pct), 0.0], 2),
+            Message::Heartbeat(m) => (
+                [
+                    f64::from(m.state as u8),
+                    f64::from(m.stop_reason as u8),
+                    0.0,
+                ],
+                2,
+            ),
+            Message::WheelSpeed(m) => (
+                [f64::from(m.rear_left_kmh), f64::from(m.rear_right_kmh), 0.0],
+                2,
+            ),
+            Message::SteerReport(m) => ([f64::from(m.angle_deg), 0.0, 0.0], 1),
         }
     }
 
@@ -591,7 +618,8 @@ pub struct EncodeError {
 pub fn encode(msg: &Message, counter: u8) -> Result<CanFrame, EncodeError> {
     let spec = msg.spec();
     let mut payload = 0u64;
-    for (s, v) in spec.payload_signals().iter().zip(msg.values()) {
+    let (values, n) = msg.values_fixed();
+    for (s, &v) in spec.payload_signals().iter().zip(&values[..n]) {
         if !v.is_finite() {
             return Err(EncodeError {
                 message: spec.name,
@@ -629,530 +657,8 @@ impl Sequencer {
     }
 }
 
-/// The kinds of refused frames.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum DecodeErrorKind {
-    /// An id not in the protocol, an extended id, or a message this node does not receive.
-    UnknownId,
-    /// Not 8 bytes.
-    WrongLength,
-    /// The checksum byte does not match.
-    BadChecksum,
-    /// The rolling counter did not step by exactly 1 (a repeated, lost or reordered frame).
-    BadCounter,
-    /// A value outside its signal's range, an undefined enumeration value, or inconsistent
-    /// values (engaged with a disengagement reason).
-    OutOfRange,
-    /// A reserved bit set, or a remote frame with a protocol id.
-    Malformed,
-}
-
-impl DecodeErrorKind {
-    /// Every kind, in the order of [`DecodeStats`]' counters.
-    pub const ALL: [DecodeErrorKind; 6] = [
-        DecodeErrorKind::UnknownId,
-        DecodeErrorKind::WrongLength,
-        DecodeErrorKind::BadChecksum,
-        DecodeErrorKind::BadCounter,
-        DecodeErrorKind::OutOfRange,
-        DecodeErrorKind::Malformed,
-    ];
-
-    /// A short name: `unknown_id`, `wrong_length`, ...
-    pub fn name(self) -> &'static str {
-        match self {
-            DecodeErrorKind::UnknownId => "unknown_id",
-            DecodeErrorKind::WrongLength => "wrong_length",
-            DecodeErrorKind::BadChecksum => "bad_checksum",
-            DecodeErrorKind::BadCounter => "bad_counter",
-            DecodeErrorKind::OutOfRange => "out_of_range",
-            DecodeErrorKind::Malformed => "malformed",
-        }
-    }
-}
-
-/// A refused frame: its kind and what was wrong.
-#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
-#[error("CAN frame {frame} refused ({}): {detail}", kind.name())]
-pub struct DecodeError {
-    /// What kind of error.
-    pub kind: DecodeErrorKind,
-    /// The frame in candump notation.
-    pub frame: String,
-    /// What was wrong, naming the message and signal.
-    pub detail: String,
-}
-
-/// Refused frames counted by kind.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct DecodeStats {
-    counts: [u64; 6],
-}
-
-impl DecodeStats {
-    /// How many frames of `kind` were refused.
-    pub fn get(&self, kind: DecodeErrorKind) -> u64 {
-        self.counts[kind as usize]
-    }
-
-    /// How many frames were refused in all.
-    pub fn total(&self) -> u64 {
-        self.counts.iter().sum()
-    }
-
-    fn count(&mut self, kind: DecodeErrorKind) {
-        self.counts[kind as usize] += 1;
-    }
-}
-
-impl fmt::Display for DecodeStats {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let parts: Vec<String> = DecodeErrorKind::ALL
-            .iter()
-            .filter(|k| self.get(**k) > 0)
-            .map(|k| format!("{} {}", self.get(*k), k.name()))
-            .collect();
-        if parts.is_empty() {
-            write!(f, "none")
-        } else {
-            write!(f, "{}", parts.join(", "))
-        }
-    }
-}
-
-/// An accepted frame: the message and its rolling counter.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Decoded {
-    /// The message.
-    pub msg: Message,
-    /// Its rolling counter, 0..=15.
-    pub counter: u8,
-}
-
-/// Check one frame against the protocol, without the counter sequence: the message (of any
-/// sender) and its counter, or why the frame is refused.
-pub fn parse(frame: &CanFrame) -> Result<Decoded, DecodeError> {
-    let err = |kind, detail: String| DecodeError {
-        kind,
-        frame: frame.to_string(),
-        detail,
-    };
-    let found = if frame.extended {
-        None
-    } else {
-        u16::try_from(frame.id).ok().and_then(spec)
-    };
-    let Some((index, spec)) = found else {
-        return Err(err(
-            DecodeErrorKind::UnknownId,
-            "the id is not in dbw.dbc".into(),
-        ));
-    };
-    if frame.remote {
-        return Err(err(
-            DecodeErrorKind::Malformed,
-            format!("{}: a remote frame", spec.name),
-        ));
-    }
-    if frame.len != FRAME_LEN {
-        return Err(err(
-            DecodeErrorKind::WrongLength,
-            format!("{}: {} bytes, expected {FRAME_LEN}", spec.name, frame.len),
-        ));
-    }
-    let want = checksum(spec.id, &frame.data);
-    if frame.data[7] != want {
-        return Err(err(
-            DecodeErrorKind::BadChecksum,
-            format!(
-                "{}: checksum 0x{:02X}, expected 0x{want:02X}",
-                spec.name, frame.data[7]
-            ),
-        ));
-    }
-    let payload = u64::from_le_bytes(frame.data);
-    let counter = COUNTER.raw(payload) as u8;
-    if payload & spec.reserved_mask() != 0 {
-        return Err(err(
-            DecodeErrorKind::Malformed,
-            format!(
-                "{}: reserved bits set (0x{:016X})",
-                spec.name,
-                payload & spec.reserved_mask()
-            ),
-        ));
-    }
-    let mut raw = Vec::with_capacity(spec.signals.len());
-    for s in spec.payload_signals() {
-        let r = s.raw(payload);
-        if !s.in_range(r) {
-            return Err(err(
-                DecodeErrorKind::OutOfRange,
-                format!(
-                    "{}.{} = {} {} outside [{}, {}]",
-                    spec.name,
-                    s.name,
-                    s.physical(r),
-                    s.unit,
-                    s.min,
-                    s.max
-                ),
-            ));
-        }
-        raw.push(r);
-    }
-    let Some(msg) = Message::from_raw(index, &raw) else {
-        return Err(err(
-            DecodeErrorKind::OutOfRange,
-            format!(
-                "{}: undefined or inconsistent values {raw:?} (see its VAL_ tables)",
-                spec.name
-            ),
-        ));
-    };
-    Ok(Decoded { msg, counter })
-}
-
-/// The strict decoder of one receiving node: accepts only the messages the other node
-/// sends, checks every frame ([`parse`]) and each message's counter sequence, and counts
-/// what it refuses.
-#[derive(Clone, Debug)]
-pub struct Decoder {
-    receiver: Node,
-    last_counter: [Option<u8>; MESSAGES.len()],
-    stats: DecodeStats,
-    accepted: u64,
-}
-
-impl Decoder {
-    /// A decoder for frames received by `receiver`.
-    pub fn new(receiver: Node) -> Decoder {
-        Decoder {
-            receiver,
-            last_counter: [None; MESSAGES.len()],
-            stats: DecodeStats::default(),
-            accepted: 0,
-        }
-    }
-
-    /// Accept or refuse one frame. A frame with a valid checksum moves its message's counter
-    /// reference even when refused, so one bad frame is counted once. The first frame of
-    /// each message (and the first after [`Decoder::resync`]) sets the reference.
-    pub fn decode(&mut self, frame: &CanFrame) -> Result<Decoded, DecodeError> {
-        let r = self.check(frame);
-        match &r {
-            Ok(_) => self.accepted += 1,
-            Err(e) => self.stats.count(e.kind),
-        }
-        r
-    }
-
-    fn check(&mut self, frame: &CanFrame) -> Result<Decoded, DecodeError> {
-        if let Some((_, s)) = (!frame.extended)
-            .then(|| u16::try_from(frame.id).ok().and_then(spec))
-            .flatten()
-            && s.sender == self.receiver
-        {
-            return Err(DecodeError {
-                kind: DecodeErrorKind::UnknownId,
-                frame: frame.to_string(),
-                detail: format!(
-                    "{} is sent by {}, not received by it",
-                    s.name,
-                    self.receiver.dbc_name()
-                ),
-            });
-        }
-        let counter_of = |frame: &CanFrame| -> Option<(usize, u8)> {
-            let (i, s) = spec(u16::try_from(frame.id).ok()?)?;
-            (!frame.extended
-                && !frame.remote
-                && frame.len == FRAME_LEN
-                && frame.data[7] == checksum(s.id, &frame.data))
-            .then(|| (i, frame.data[6] & 0x0F))
-        };
-        let parsed = parse(frame);
-        let Some((index, counter)) = counter_of(frame) else {
-            return parsed;
-        };
-        let last = self.last_counter[index].replace(counter);
-        if let Some(last) = last
-            && counter != (last + 1) & 0x0F
-        {
-            return Err(DecodeError {
-                kind: DecodeErrorKind::BadCounter,
-                frame: frame.to_string(),
-                detail: format!(
-                    "{}: counter {counter} after {last}, expected {}",
-                    MESSAGES[index].name,
-                    (last + 1) & 0x0F
-                ),
-            });
-        }
-        parsed
-    }
-
-    /// Forget the counter references (after a reconnection or a long silence).
-    pub fn resync(&mut self) {
-        self.last_counter = [None; MESSAGES.len()];
-    }
-
-    /// The refused frames so far, by kind.
-    pub fn stats(&self) -> &DecodeStats {
-        &self.stats
-    }
-
-    /// How many frames were accepted.
-    pub fn accepted(&self) -> u64 {
-        self.accepted
-    }
-}
+mod decode;
+pub use decode::{DecodeError, DecodeErrorKind, DecodeStats, Decoded, Decoder, parse};
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use proptest::prelude::*;
-
-    fn wheel(kmh: f32) -> Message {
-        Message::WheelSpeed(WheelSpeed {
-            rear_left_kmh: kmh,
-            rear_right_kmh: kmh,
-        })
-    }
-
-    #[test]
-    fn crc8_matches_the_sae_j1850_check_value() {
-        assert_eq!(crc8_j1850(b"123456789"), 0x4B);
-    }
-
-    #[test]
-    fn a_known_frame_has_the_documented_bytes() {
-        // 5.00 km/h = raw 500 = 0x01F4 on both wheels, counter 3.
-        let f = encode(&wheel(5.0), 3).unwrap();
-        assert_eq!(f.id, 0x0B0);
-        assert_eq!(&f.data[..7], &[0xF4, 0x01, 0xF4, 0x01, 0, 0, 3]);
-        assert_eq!(f.data[7], checksum(0x0B0, &f.data));
-        // Signed steering: -1.00° is raw -100 = 0xFF9C.
-        let f = encode(&Message::SteerCmd(SteerCmd { angle_deg: -1.0 }), 0).unwrap();
-        assert_eq!(&f.data[..2], &[0x9C, 0xFF]);
-    }
-
-    #[test]
-    fn encoding_saturates_and_refuses_nan() {
-        let f = encode(&wheel(500.0), 0).unwrap();
-        let d = parse(&f).unwrap();
-        assert_eq!(d.msg, wheel(200.0));
-        let e = encode(
-            &Message::PedalCmd(PedalCmd {
-                throttle_pct: f32::NAN,
-                brake_pct: 0.0,
-            }),
-            0,
-        )
-        .unwrap_err();
-        assert!(e.to_string().contains("PEDAL_CMD.ThrottleCmd"), "{e}");
-    }
-
-    fn decoder_errors(frames: &[CanFrame]) -> (DecodeStats, usize) {
-        let mut d = Decoder::new(Node::L2d);
-        let ok = frames.iter().filter(|f| d.decode(f).is_ok()).count();
-        (*d.stats(), ok)
-    }
-
-    #[test]
-    fn every_kind_of_bad_frame_is_refused_and_counted() {
-        use DecodeErrorKind::*;
-        let good = |c| encode(&wheel(7.5), c).unwrap();
-        let resum = |mut f: CanFrame| {
-            f.data[7] = checksum(f.id as u16, &f.data);
-            f
-        };
-        let mut short = good(1);
-        short.len = 7;
-        let mut bad_sum = good(1);
-        bad_sum.data[7] ^= 0x01;
-        let mut reserved = good(1);
-        reserved.data[4] = 0x80;
-        // 250 km/h: beyond the DBC's 200 km/h.
-        let mut out_of_range = good(2);
-        out_of_range.data[0..2].copy_from_slice(&25_000u16.to_le_bytes());
-        // DisengageReason 9 is not in the VAL_ table.
-        let mut bad_enum = encode(&Message::DbwState(DbwState::default()), 0).unwrap();
-        bad_enum.data[1] = 9;
-        // Engaged, yet with a disengagement reason (BRAKE).
-        let mut engaged_with_reason = encode(&Message::DbwState(DbwState::default()), 1).unwrap();
-        engaged_with_reason.data[0] = 1;
-        engaged_with_reason.data[1] = 1;
-        let unknown = CanFrame::new(0x123, &[0; 8]);
-        let own_command = encode(&Message::SteerCmd(SteerCmd::default()), 0).unwrap();
-        let remote = CanFrame {
-            remote: true,
-            ..CanFrame::new(0x0B0, &[])
-        };
-        let frames = [
-            good(0),
-            short,   // refused before its counter is looked at
-            bad_sum, // likewise
-            resum(reserved),
-            resum(out_of_range),
-            good(4), // counter 3 skipped
-            good(4), // repeated
-            good(5),
-            resum(bad_enum),
-            resum(engaged_with_reason),
-            unknown,
-            own_command,
-            remote,
-        ];
-        let (stats, ok) = decoder_errors(&frames);
-        assert_eq!(ok, 2, "{stats}");
-        assert_eq!(stats.get(WrongLength), 1);
-        assert_eq!(stats.get(BadChecksum), 1);
-        assert_eq!(stats.get(Malformed), 2);
-        assert_eq!(stats.get(OutOfRange), 3);
-        assert_eq!(stats.get(BadCounter), 2);
-        assert_eq!(stats.get(UnknownId), 2);
-        assert_eq!(stats.total(), 11);
-        assert!(stats.to_string().contains("2 bad_counter"), "{stats}");
-    }
-
-    #[test]
-    fn errors_name_the_message_and_signal() {
-        let mut f = encode(&wheel(1.0), 0).unwrap();
-        f.data[2..4].copy_from_slice(&30_000u16.to_le_bytes());
-        f.data[7] = checksum(0x0B0, &f.data);
-        let e = parse(&f).unwrap_err();
-        assert_eq!(e.kind, DecodeErrorKind::OutOfRange);
-        assert!(
-            e.to_string().contains("WHEEL_SPEED.WheelSpeedRR = 300"),
-            "{e}"
-        );
-        f.data[7] ^= 0xFF;
-        let e = parse(&f).unwrap_err();
-        assert!(e.to_string().contains("WHEEL_SPEED: checksum"), "{e}");
-    }
-
-    #[test]
-    fn the_counter_wraps_and_resync_forgets_it() {
-        let mut seq = Sequencer::new();
-        let mut d = Decoder::new(Node::Dbw);
-        let hb = Message::Heartbeat(Heartbeat::default());
-        for _ in 0..40 {
-            d.decode(&seq.encode(&hb).unwrap()).unwrap();
-        }
-        assert_eq!(d.stats().total(), 0);
-        let late = encode(&hb, 0).unwrap();
-        assert_eq!(
-            d.decode(&late).unwrap_err().kind,
-            DecodeErrorKind::BadCounter
-        );
-        d.resync();
-        assert!(d.decode(&encode(&hb, 9).unwrap()).is_ok());
-    }
-
-    fn any_message() -> impl Strategy<Value = Message> {
-        let reason = (0u8..9).prop_map(|v| CarReason::from_raw(i64::from(v)).unwrap());
-        prop_oneof![
-            (any::<bool>(), any::<bool>(), reason).prop_map(|(e, r, reason)| {
-                Message::DbwState(DbwState {
-                    engaged: e,
-                    ready: r,
-                    reason: if e { CarReason::None } else { reason },
-                })
-            }),
-            (-45.0f32..45.0).prop_map(|a| Message::SteerCmd(SteerCmd { angle_deg: a })),
-            (-5.0f32..105.0, -5.0f32..105.0).prop_map(|(t, b)| Message::PedalCmd(PedalCmd {
-                throttle_pct: t,
-                brake_pct: b
-            })),
-            (0usize..4, 0usize..6).prop_map(|(s, r)| Message::Heartbeat(Heartbeat {
-                state: SysState::ALL[s],
-                stop_reason: StopReason::ALL[r],
-            })),
-            (0.0f32..210.0, 0.0f32..210.0).prop_map(|(l, r)| Message::WheelSpeed(WheelSpeed {
-                rear_left_kmh: l,
-                rear_right_kmh: r
-            })),
-            (-45.0f32..45.0).prop_map(|a| Message::SteerReport(SteerReport { angle_deg: a })),
-        ]
-    }
-
-    /// Frames near the protocol: its ids (and a few others), any length, any bytes, and
-    /// sometimes a corrected checksum so the later checks are reached too.
-    fn any_frame() -> impl Strategy<Value = CanFrame> {
-        let id = prop_oneof![
-            4 => proptest::sample::select(MESSAGES.iter().map(|m| u32::from(m.id)).collect::<Vec<_>>()),
-            1 => 0u32..0x800,
-        ];
-        (
-            id,
-            any::<bool>(),
-            any::<bool>(),
-            0u8..=8,
-            any::<[u8; 8]>(),
-            any::<bool>(),
-        )
-            .prop_map(|(id, extended, remote, len, mut data, fix)| {
-                let len = if fix { 8 } else { len };
-                for b in data.iter_mut().skip(usize::from(len)) {
-                    *b = 0;
-                }
-                if fix && let Some((_, s)) = spec(id as u16) {
-                    let clean = u64::from_le_bytes(data) & !s.reserved_mask();
-                    data = clean.to_le_bytes();
-                }
-                if fix {
-                    data[7] = checksum(id as u16, &data);
-                }
-                CanFrame {
-                    id,
-                    extended: extended && !fix,
-                    remote: remote && !fix,
-                    len,
-                    data,
-                }
-            })
-    }
-
-    proptest! {
-        #![proptest_config(ProptestConfig::with_cases(4000))]
-
-        /// Whatever arrives, the decoder never panics, and anything it accepts re-encodes to
-        /// exactly the same frame.
-        #[test]
-        fn accepted_frames_reencode_to_the_same_bytes(frames in proptest::collection::vec(any_frame(), 1..40)) {
-            for receiver in [Node::L2d, Node::Dbw] {
-                let mut d = Decoder::new(receiver);
-                let mut refused = 0;
-                for f in &frames {
-                    match d.decode(f) {
-                        Ok(dec) => {
-                            prop_assert_eq!(encode(&dec.msg, dec.counter).unwrap(), *f);
-                            prop_assert!(dec.msg.spec().sender != receiver);
-                        }
-                        Err(_) => refused += 1,
-                    }
-                }
-                prop_assert_eq!(d.stats().total(), refused);
-            }
-        }
-
-        /// Every message encodes to a frame the decoder accepts, values quantised to the
-        /// signal's step and saturated to its range.
-        #[test]
-        fn encoded_messages_decode_to_their_quantised_values(msgs in proptest::collection::vec(any_message(), 1..30)) {
-            let mut seq = Sequencer::new();
-            let mut l2d = Decoder::new(Node::L2d);
-            let mut dbw = Decoder::new(Node::Dbw);
-            for m in &msgs {
-                let f = seq.encode(m).unwrap();
-                let d = if m.spec().sender == Node::Dbw { &mut l2d } else { &mut dbw };
-                let dec = d.decode(&f).unwrap();
-                for ((s, want), got) in m.spec().payload_signals().iter().zip(m.values()).zip(dec.msg.values()) {
-                    let want = want.clamp(s.min, s.max);
-                    prop_assert!((want - got).abs() <= s.factor / 2.0 + 1e-4, "{} {} vs {}", s.name, want, got);
-                }
-            }
-        }
-    }
-}
+mod tests;
